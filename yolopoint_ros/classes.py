@@ -1,0 +1,7 @@
+"""Object classes: the KITTI set in the official checkpoints' order, and which of them move."""
+
+# Order of the official YOLOPoint KITTI checkpoints (class_id = index). `DontCare` is never a class here.
+KITTI_CLASSES: tuple[str, ...] = ("Pedestrian", "Car", "Truck", "Cyclist", "Misc", "Van", "Tram")
+
+# Classes whose keypoints the dynamic filter drops by default (parked cars included: a box cannot tell).
+DEFAULT_DYNAMIC_CLASSES: tuple[str, ...] = ("Pedestrian", "Car", "Truck", "Cyclist", "Van", "Tram")

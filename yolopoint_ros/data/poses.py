@@ -1,0 +1,71 @@
+"""KITTI pose files: one 3×4 row-major T_world_cam per line (world = first camera-0 frame)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.errors import DatasetError
+
+
+def read_poses(path: str | os.PathLike) -> np.ndarray:
+    """Read a KITTI poses file into N×4×4 T_world_cam; raises DatasetError naming the file and line."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: poses file not found (expected KITTI format, 12 numbers per line)")
+    rows = []
+    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            values = [float(v) for v in line.split()]
+        except ValueError as exc:
+            raise DatasetError(f"{path}:{line_no}: not a number ({exc}); expected 12 numbers per line") from exc
+        if len(values) != 12 or not np.all(np.isfinite(values)):
+            raise DatasetError(f"{path}:{line_no}: expected 12 finite numbers (a 3×4 pose), got {len(values)}")
+        rows.append(values)
+    if not rows:
+        raise DatasetError(f"{path}: no poses in file")
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :4] = np.asarray(rows).reshape(-1, 3, 4)
+    return poses
+
+
+def format_pose(T_world_cam: np.ndarray) -> str:
+    """One KITTI pose line (3×4 row-major, 9 significant digits) without the newline."""
+    return " ".join(f"{v:.9e}" for v in np.asarray(T_world_cam)[:3, :4].reshape(-1))
+
+
+def write_poses(path: str | os.PathLike, poses: np.ndarray) -> None:
+    """Write N×4×4 poses in KITTI format, atomically (the file is complete or absent)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text("".join(format_pose(T) + "\n" for T in poses))
+
+
+class TrajectoryWriter:
+    """Appends one KITTI pose line per frame and flushes it, so a killed run keeps every finished frame."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: TextIO = open(self.path, "w", buffering=1)  # noqa: SIM115 (lives as long as the writer)
+
+    def write(self, T_world_cam: np.ndarray) -> None:
+        if not np.all(np.isfinite(T_world_cam)):
+            raise ValueError("refusing to write a non-finite pose")
+        self._file.write(format_pose(T_world_cam) + "\n")
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> TrajectoryWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,52 @@
+"""What crosses the VO engine's boundary: the input Frame and the output FrameResult."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from yolopoint_ros.features.base import Features
+
+
+class TrackingState(enum.Enum):
+    INITIALIZING = "initializing"  # first frame after start or reset: pose is the origin
+    OK = "ok"
+    WEAK = "weak"  # few inliers: pose kept, covariance inflated
+    LOST = "lost"  # motion could not be estimated: constant-velocity guess, re-initialising
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame: the left image, the right one in stereo mode, and optional ground-truth boxes.
+
+    Images are H×W uint8 or H×W×3 uint8 BGR. gt_boxes: M×6 float32 like Features.boxes (used when the
+    dynamic filter's box source is `gt`).
+    """
+
+    stamp_s: float
+    left: np.ndarray
+    right: np.ndarray | None = None
+    gt_boxes: np.ndarray | None = None
+    index: int = 0
+
+
+@dataclass
+class FrameResult:
+    """The VO engine's answer for one frame. Poses are 4×4 T_world_cam (camera-0 frame, z forward)."""
+
+    stamp_s: float
+    index: int
+    T_world_cam: np.ndarray
+    T_prev_cam: np.ndarray  # motion of this step: pose of the current camera in the previous camera frame
+    state: TrackingState
+    features: Features  # static keypoints (after the dynamic filter) of the left image
+    track_ids: np.ndarray  # int32 per static keypoint, stable while tracked
+    dynamic_keypoints_px: np.ndarray  # K×2 left-image keypoints removed by the dynamic filter
+    boxes: np.ndarray  # M×6 boxes used by the filter (model or gt)
+    dynamic_box_mask: np.ndarray  # bool per box: its class is dynamic
+    num_matches: int
+    num_inliers: int
+    covariance: np.ndarray  # 6×6, (x, y, z, rot_x, rot_y, rot_z) of the step, in the camera frame
+    timings_ms: dict[str, float] = field(default_factory=dict)  # frontend, filter, matching, pose
