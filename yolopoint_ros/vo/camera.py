@@ -41,7 +41,7 @@ class Camera:
 
     @staticmethod
     def from_projections(P_left: np.ndarray, P_right: np.ndarray | None, width: int, height: int) -> Camera:
-        """From 3×4 rectified projection matrices (KITTI calib.txt, CameraInfo.p); baseline = -P_right[0,3]/fx."""
+        """From 3×4 rectified projections (calib.txt, CameraInfo.p); baseline = (P_left[0,3] - P_right[0,3]) / fx."""
         P_left = np.asarray(P_left, dtype=float).reshape(3, 4)
         fx = P_left[0, 0]
         baseline = 0.0

@@ -1,0 +1,141 @@
+"""Checkpoint I/O in the official YOLOPoint layout (`torch.save` of a dict with `model_state_dict`, `names`, ...).
+
+Files are loaded with `torch.load(weights_only=True)`: a file that needs arbitrary unpickling is refused.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.errors import CheckpointError
+from yolopoint_ros.model.network import VARIANTS, YOLOPoint, scaled_sizes
+
+IGNORED_CLASS = "DontCare"  # KITTI's label for unlabelled regions: a Detect channel, never shown to users
+
+# Plain numpy scalars and dtypes appear in official training metrics; they cannot run code. Files written
+# with numpy 1 name the scalar constructor numpy.core.multiarray.scalar, numpy 2 moved it to numpy._core.
+_SAFE_NUMPY_GLOBALS = [
+    np._core.multiarray.scalar,
+    (np._core.multiarray.scalar, "numpy.core.multiarray.scalar"),
+    np.dtype,
+] + [type(np.dtype(t)) for t in (np.float16, np.float32, np.float64, np.int32, np.int64, np.bool_)]
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """What a checkpoint says about itself. `names` are the user-facing classes (no DontCare)."""
+
+    path: Path
+    variant: str
+    num_classes: int
+    names: tuple[str, ...]
+    file_names: tuple[str, ...]  # the class list as stored, one per Detect class channel
+    epoch: int | None = None
+    extra: dict = field(default_factory=dict, repr=False)
+
+
+def _read(path: Path) -> object:
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found; pass an existing YOLOPoint .pth.tar file")
+    try:
+        with torch.serialization.safe_globals(_SAFE_NUMPY_GLOBALS):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(
+            f"{path}: refused, the file needs arbitrary unpickling (it may run code); only plain "
+            f"tensors and containers are loaded. Re-save it as a plain state_dict. ({exc.__class__.__name__})"
+        ) from exc
+    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise CheckpointError(
+            f"{path}: not a readable torch checkpoint (truncated or corrupt: {exc}); download it again"
+        ) from exc
+
+
+def _state_dict_of(payload: object, path: Path) -> dict[str, torch.Tensor]:
+    state = payload.get("model_state_dict", payload) if isinstance(payload, dict) else None
+    if not isinstance(state, dict) or not state or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(
+            f"{path}: no YOLOPoint state_dict inside (expected a dict with 'model_state_dict' of tensors)"
+        )
+    if not any(k.startswith("model.") for k in state):
+        state = {f"model.{k}": v for k, v in state.items()}  # a bare YOLOPointNet state_dict
+    return state
+
+
+def infer_variant(state: dict[str, torch.Tensor], path: Path) -> str:
+    """The variant whose first-layer width matches `model.Conv1.conv.weight`."""
+    try:
+        c1 = state["model.Conv1.conv.weight"].shape[0]
+    except KeyError:
+        raise CheckpointError(f"{path}: model.Conv1.conv.weight is missing; not a YOLOPoint checkpoint") from None
+    for variant in VARIANTS:
+        if scaled_sizes(variant)[0][0] == c1:
+            return variant
+    raise CheckpointError(f"{path}: first layer has {c1} channels, which matches no variant n/s/m/l")
+
+
+def infer_num_classes(state: dict[str, torch.Tensor], path: Path) -> int:
+    """From `model.Detect.m.0.bias`, which has 3·(5 + nc) entries."""
+    bias = state.get("model.Detect.m.0.bias")
+    if bias is None or bias.numel() % 3 or bias.numel() // 3 <= 5:
+        raise CheckpointError(f"{path}: model.Detect.m.0.bias is missing or not 3·(5+nc) long")
+    return bias.numel() // 3 - 5
+
+
+def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[YOLOPoint, CheckpointInfo]:
+    """Load an official or our own YOLOPoint checkpoint (strict), in eval mode on `device`."""
+    path = Path(path)
+    payload = _read(path)
+    state = _state_dict_of(payload, path)
+    meta = payload if isinstance(payload, dict) and "model_state_dict" in payload else {}
+    variant = str(meta.get("version") or infer_variant(state, path)).lower()
+    if variant not in VARIANTS:
+        raise CheckpointError(f"{path}: version {variant!r} is not one of n/s/m/l")
+    num_classes = infer_num_classes(state, path)
+    file_names = _class_names(meta, num_classes)
+    model = YOLOPoint(variant, num_classes)
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: state_dict does not fit YOLOPoint-{variant.upper()}: {exc}") from exc
+    model.to(device).eval()
+    names = tuple(n for n in file_names if n != IGNORED_CLASS)
+    extra = {k: v for k, v in meta.items() if k in ("model_name", "config", "fitness", "global_step")}
+    epoch = meta.get("epoch")
+    info = CheckpointInfo(path, variant, num_classes, names, file_names,
+                          int(epoch) if isinstance(epoch, (int, float)) else None, extra)
+    return model, info
+
+
+def _class_names(meta: dict, num_classes: int) -> tuple[str, ...]:
+    names = meta.get("names") or (meta.get("config") or {}).get("names")
+    if isinstance(names, dict):  # YOLOv5 style {id: name}
+        names = [names[k] for k in sorted(names)]
+    if not isinstance(names, (list, tuple)) or len(names) != num_classes:
+        return tuple(f"class{i}" for i in range(num_classes))
+    return tuple(str(n) for n in names)
+
+
+def save_checkpoint(path: str | os.PathLike, model: YOLOPoint, names: list[str] | tuple[str, ...],
+                    **training_state: object) -> None:
+    """Write `model` in the official layout, atomically; `training_state` adds epoch, optimizer state..."""
+    if len(names) != model.num_classes:
+        raise CheckpointError(f"{path}: {len(names)} class names for a model with {model.num_classes} classes")
+    payload = {
+        "model_state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "names": list(names),
+        "version": model.variant,
+        "model_name": "YOLOPoint",
+        "config": {"model": {"name": "YOLOPoint", "version": model.variant}, "names": list(names)},
+        **training_state,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
