@@ -157,3 +157,14 @@ def test_fetch_weights_leaves_nothing_on_bad_download(http_server, checkpoint_pa
 def test_unknown_official_name_lists_the_choices():
     with pytest.raises(CheckpointError, match="YOLOPointN_kitti"):
         fetch_weights("YOLOPointX")
+
+
+def test_weights_tool_describes_a_file_and_reports_bad_ones(checkpoint_path, tmp_path, capsys):
+    from yolopoint_ros.tools.yolopoint_weights import main
+
+    assert main(["info", str(checkpoint_path)]) == 0
+    out = capsys.readouterr().out
+    assert "YOLOPoint-N, 1,879,820 parameters, descriptor 64" in out and "'Pedestrian'" in out
+    assert main(["info", str(tmp_path / "missing.pth.tar")]) == 2
+    assert "missing.pth.tar: checkpoint not found" in capsys.readouterr().err
+    assert main(["list"]) == 0 and "YOLOPointS_kitti" in capsys.readouterr().out
