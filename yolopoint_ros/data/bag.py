@@ -1,0 +1,371 @@
+"""rosbag2 through `rosbags` (never rclpy): KITTI message builders, a writer (MCAP or sqlite3), and a reader
+of raw CDR records that raises BagError for a corrupt or truncated bag after yielding what was readable."""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+
+import cv2
+import numpy as np
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from rosbags.interfaces import Connection, QosDurability
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.errors import WriterError
+from rosbags.typesys import Stores, get_typestore
+
+from yolopoint_ros.errors import BagError
+from yolopoint_ros.vo.camera import Camera
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+STORAGES = ("mcap", "sqlite3")
+ROSBAG2_VERSION = 9  # the metadata version ROS 2 Jazzy's rosbag2 writes
+
+# kitti2bag's names: KITTI camera index -> frame id; topics are /kitti/<frame id>/{image_raw,camera_info}.
+KITTI_CAMERA_FRAMES = ("camera_gray_left", "camera_gray_right", "camera_color_left", "camera_color_right")
+GROUND_TRUTH_TOPIC = "/kitti/ground_truth/odometry"
+WORLD_FRAME = "world"
+
+_Header = TYPESTORE.types["std_msgs/msg/Header"]
+_Time = TYPESTORE.types["builtin_interfaces/msg/Time"]
+_Image = TYPESTORE.types["sensor_msgs/msg/Image"]
+_CameraInfo = TYPESTORE.types["sensor_msgs/msg/CameraInfo"]
+_RegionOfInterest = TYPESTORE.types["sensor_msgs/msg/RegionOfInterest"]
+_Odometry = TYPESTORE.types["nav_msgs/msg/Odometry"]
+_PoseWithCovariance = TYPESTORE.types["geometry_msgs/msg/PoseWithCovariance"]
+_TwistWithCovariance = TYPESTORE.types["geometry_msgs/msg/TwistWithCovariance"]
+_Pose = TYPESTORE.types["geometry_msgs/msg/Pose"]
+_Twist = TYPESTORE.types["geometry_msgs/msg/Twist"]
+_Point = TYPESTORE.types["geometry_msgs/msg/Point"]
+_Quaternion = TYPESTORE.types["geometry_msgs/msg/Quaternion"]
+_Vector3 = TYPESTORE.types["geometry_msgs/msg/Vector3"]
+
+
+def image_topic(camera_index: int) -> str:
+    """Image topic of KITTI camera 0..3 (kitti2bag naming)."""
+    return f"/kitti/{KITTI_CAMERA_FRAMES[camera_index]}/image_raw"
+
+
+def camera_info_topic(camera_index: int) -> str:
+    """CameraInfo topic of KITTI camera 0..3 (kitti2bag naming)."""
+    return f"/kitti/{KITTI_CAMERA_FRAMES[camera_index]}/camera_info"
+
+
+# ---------------------------------------------------------------- message builders (rosbags types)
+
+
+def header(stamp_ns: int, frame_id: str) -> object:
+    """std_msgs/Header for a stamp in nanoseconds."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return _Header(stamp=_Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
+
+
+def image_msg(image: np.ndarray, stamp_ns: int, frame_id: str) -> object:
+    """sensor_msgs/Image: H×W uint8 -> mono8, H×W×3 uint8 BGR (OpenCV order, as on disk) -> rgb8."""
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+        raise BagError(
+            f"image for frame {frame_id!r} is {image.dtype} {image.shape}: expected H×W or H×W×3 uint8"
+        )
+    if image.ndim == 2:
+        encoding, pixels = "mono8", image
+    else:
+        encoding, pixels = "rgb8", cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    pixels = np.ascontiguousarray(pixels)
+    height, width = pixels.shape[:2]
+    return _Image(
+        header=header(stamp_ns, frame_id),
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=0,
+        step=pixels.strides[0],
+        data=pixels.reshape(-1),
+    )
+
+
+def projection_matrix(camera: Camera, right: bool = False) -> np.ndarray:
+    """3×4 rectified P of the left (Tx = 0) or right (Tx = -fx·baseline, ROS convention) camera of a rig."""
+    P = np.zeros((3, 4))
+    P[:, :3] = camera.K
+    if right:
+        P[0, 3] = -camera.fx * camera.baseline_m
+    return P
+
+
+def camera_info_msg(P: np.ndarray, width: int, height: int, stamp_ns: int, frame_id: str) -> object:
+    """sensor_msgs/CameraInfo of a rectified camera: K from P, R = identity, D = zeros ('plumb_bob')."""
+    P = np.asarray(P, dtype=float)
+    if P.shape != (3, 4) or not np.all(np.isfinite(P)):
+        raise BagError(f"projection matrix for frame {frame_id!r} must be a finite 3×4 array, got {P.shape}")
+    return _CameraInfo(
+        header=header(stamp_ns, frame_id),
+        height=int(height),
+        width=int(width),
+        distortion_model="plumb_bob",
+        d=np.zeros(5),
+        k=P[:, :3].reshape(-1).copy(),
+        r=np.eye(3).reshape(-1),
+        p=P.reshape(-1).copy(),
+        binning_x=0,
+        binning_y=0,
+        roi=_RegionOfInterest(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+    )
+
+
+def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a 3×3 rotation (Shepperd's method: stable near 180°)."""
+    R = np.asarray(R, dtype=float)
+    trace = np.trace(R)
+    i = int(np.argmax([R[0, 0], R[1, 1], R[2, 2], trace]))
+    if i == 3:
+        w = np.sqrt(1.0 + trace) / 2.0
+        q = np.array(
+            [(R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w), w]
+        )
+    else:
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k]) * 2.0
+        q = np.zeros(4)
+        q[i] = s / 4.0
+        q[j] = (R[j, i] + R[i, j]) / s
+        q[k] = (R[k, i] + R[i, k]) / s
+        q[3] = (R[k, j] - R[j, k]) / s
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def odometry_msg(
+    T_world_cam: np.ndarray,
+    stamp_ns: int,
+    frame_id: str = WORLD_FRAME,
+    child_frame_id: str = KITTI_CAMERA_FRAMES[0],
+) -> object:
+    """nav_msgs/Odometry holding a ground-truth pose T_world_cam (twist and covariances zero)."""
+    T = np.asarray(T_world_cam, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise BagError(f"ground-truth pose at {stamp_ns} ns must be a finite 4×4 matrix, got {T.shape}")
+    qx, qy, qz, qw = quaternion_xyzw(T[:3, :3])
+    pose = _Pose(
+        position=_Point(x=T[0, 3], y=T[1, 3], z=T[2, 3]), orientation=_Quaternion(x=qx, y=qy, z=qz, w=qw)
+    )
+    zero = _Vector3(x=0.0, y=0.0, z=0.0)
+    return _Odometry(
+        header=header(stamp_ns, frame_id),
+        child_frame_id=child_frame_id,
+        pose=_PoseWithCovariance(pose=pose, covariance=np.zeros(36)),
+        twist=_TwistWithCovariance(twist=_Twist(linear=zero, angular=zero), covariance=np.zeros(36)),
+    )
+
+
+def deserialize(data: bytes, msgtype: str) -> object:
+    """Raw CDR bytes -> rosbags message object of `msgtype` (e.g. 'sensor_msgs/msg/Image')."""
+    return TYPESTORE.deserialize_cdr(data, msgtype)
+
+
+# ---------------------------------------------------------------- writing
+
+
+class BagWriter:
+    """Writes rosbags message objects to a new rosbag2 folder; a context manager, like rosbags' Writer."""
+
+    def __init__(self, path: str | os.PathLike, storage: str = "mcap"):
+        if storage not in STORAGES:
+            raise BagError(f"{path}: storage {storage!r} is not supported; use one of {', '.join(STORAGES)}")
+        self.path = Path(path)
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        try:
+            self._writer = Writer(self.path, version=ROSBAG2_VERSION, storage_plugin=plugin)
+        except WriterError as exc:
+            raise BagError(
+                f"{self.path}: cannot create the bag ({exc}); remove it or choose another path"
+            ) from exc
+        self._connections: dict[str, Connection] = {}
+        self.counts: Counter[str] = Counter()
+
+    def write(self, topic: str, timestamp_ns: int, msg: object) -> None:
+        """Serialize `msg` (a TYPESTORE message) to CDR and append it to `topic` at `timestamp_ns`."""
+        msgtype = msg.__msgtype__  # type: ignore[attr-defined]
+        connection = self._connections.get(topic)
+        if connection is None:
+            connection = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+            self._connections[topic] = connection
+        elif connection.msgtype != msgtype:
+            raise BagError(f"{self.path}: topic {topic} holds {connection.msgtype}, cannot add a {msgtype}")
+        self._writer.write(connection, int(timestamp_ns), TYPESTORE.serialize_cdr(msg, msgtype))
+        self.counts[topic] += 1
+
+    def __enter__(self) -> BagWriter:
+        try:
+            self._writer.open()
+        except (WriterError, OSError) as exc:
+            raise BagError(f"{self.path}: cannot open the bag for writing ({exc})") from exc
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is None:
+            self._writer.close()
+        else:
+            self._writer.abort()
+
+
+# ---------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class BagTopic:
+    """One topic of a bag. transient_local: it was recorded from latched publishers (e.g. /tf_static)."""
+
+    name: str
+    msgtype: str
+    message_count: int
+    transient_local: bool = False
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One recorded message: receive time in ns and the CDR bytes as stored."""
+
+    topic: str
+    msgtype: str
+    timestamp_ns: int
+    data: bytes
+
+
+class BagReader:
+    """Reads any rosbag2 (folder, or a bare .mcap / .db3 file) as raw records; a context manager.
+
+    An MCAP file without its summary (a recorder killed mid-write, a truncated copy) is read by a linear
+    scan of its complete chunks; then and after any corruption, messages() raises BagError naming the path
+    once it has yielded every message it could read.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise BagError(f"{self.path}: no such bag (give a rosbag2 folder or its .mcap/.db3 file)")
+        self._reader: Reader | None = None
+        self._scan_files: list[Path] = []  # MCAP files read by linear scan, when the index is unreadable
+        self._scan_error: str | None = None
+        self._scan_reason = ""
+        self.topics: dict[str, BagTopic] = {}
+        self.start_ns = 0
+        self.end_ns = 0
+
+    @property
+    def duration_ns(self) -> int:
+        return max(0, self.end_ns - self.start_ns)
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.message_count for t in self.topics.values())
+
+    def __enter__(self) -> BagReader:
+        try:
+            reader = Reader(self.path)
+            reader.open()
+        except Exception as exc:  # damaged files fail inside the storage parsers with assorted errors
+            reason = _describe(exc)
+            mcap_files = self._mcap_files()
+            if not mcap_files:
+                raise BagError(f"{self.path}: not a readable rosbag2 ({reason})") from exc
+            self._open_by_scan(mcap_files, reason)
+            return self
+        self._reader = reader
+        self.start_ns, self.end_ns = (reader.start_time, reader.end_time) if reader.message_count else (0, 0)
+        for connection in reader.connections:
+            known = self.topics.get(connection.topic)
+            latched = bool(connection.ext.offered_qos_profiles) and all(
+                q.durability == QosDurability.TRANSIENT_LOCAL for q in connection.ext.offered_qos_profiles
+            )
+            count = connection.msgcount + (known.message_count if known else 0)
+            self.topics[connection.topic] = BagTopic(connection.topic, connection.msgtype, count, latched)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
+
+    def messages(
+        self, topics: Collection[str] | None = None, start_ns: int | None = None
+    ) -> Iterator[BagMessage]:
+        """Messages of `topics` (all when None) with timestamp >= start_ns, in timestamp order (file order
+        for a damaged MCAP read by scan)."""
+        wanted = set(self.topics) if topics is None else set(topics)
+        if self._reader is None:
+            yield from self._scan_messages(wanted, start_ns)
+            return
+        connections = [c for c in self._reader.connections if c.topic in wanted]
+        if not connections:
+            return
+        try:
+            for connection, timestamp, data in self._reader.messages(connections, start=start_ns):
+                yield BagMessage(connection.topic, connection.msgtype, timestamp, bytes(data))
+        except Exception as exc:  # whatever the storage parser trips on, the rest of the bag is unreadable
+            raise BagError(
+                f"{self.path}: bag is corrupt past this point ({_describe(exc)}); "
+                "the messages before it were read"
+            ) from exc
+
+    # A linear MCAP scan with the independent `mcap` package: complete chunks are readable even when the
+    # file ends early, which rosbags (index first) refuses. Messages come in file order.
+    def _mcap_files(self) -> list[Path]:
+        if self.path.is_dir():
+            return sorted(self.path.glob("*.mcap"))
+        return [self.path] if self.path.suffix == ".mcap" else []
+
+    def _scan(self) -> Iterator[tuple[Channel, Schema | None, Message]]:
+        """Every readable message; stops at the first damaged record and notes why in _scan_error."""
+        self._scan_error = None
+        try:
+            for file in self._scan_files:
+                channels: dict[int, Channel] = {}
+                schemas: dict[int, Schema] = {}
+                with file.open("rb") as stream:
+                    for record in StreamReader(stream, record_size_limit=2**31).records:
+                        if isinstance(record, Schema):
+                            schemas[record.id] = record
+                        elif isinstance(record, Channel):
+                            channels[record.id] = record
+                        elif isinstance(record, Message) and record.channel_id in channels:
+                            channel = channels[record.channel_id]
+                            yield channel, schemas.get(channel.schema_id), record
+        except Exception as exc:  # truncation (EndOfFile) or any damage the record parser trips on
+            self._scan_error = _describe(exc)
+
+    def _open_by_scan(self, files: list[Path], reason: str) -> None:
+        self._scan_files, self._scan_reason = files, reason
+        counts: Counter[str] = Counter()
+        msgtypes: dict[str, str] = {}
+        first_ns, last_ns = 2**63 - 1, 0
+        for channel, schema, message in self._scan():
+            counts[channel.topic] += 1
+            msgtypes[channel.topic] = schema.name if schema else ""
+            first_ns, last_ns = min(first_ns, message.log_time), max(last_ns, message.log_time)
+        if not counts and self._scan_error:
+            raise BagError(f"{self.path}: not a readable rosbag2 ({reason}; linear scan: {self._scan_error})")
+        self.topics = {t: BagTopic(t, msgtypes[t], n) for t, n in counts.items()}
+        self.start_ns, self.end_ns = (first_ns, last_ns + 1) if counts else (0, 0)
+
+    def _scan_messages(self, wanted: set[str], start_ns: int | None) -> Iterator[BagMessage]:
+        for channel, schema, message in self._scan():
+            if channel.topic in wanted and (start_ns is None or message.log_time >= start_ns):
+                msgtype = schema.name if schema else ""
+                yield BagMessage(channel.topic, msgtype, message.log_time, message.data)
+        if self._scan_error:
+            raise BagError(
+                f"{self.path}: bag is truncated or corrupt ({self._scan_reason}; {self._scan_error}); "
+                "the complete chunks before the damage were read"
+            )
+
+
+def _describe(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
