@@ -1,0 +1,5 @@
+"""Evaluation: KITTI odometry metrics (devkit t_rel/r_rel, ATE, RPE) and their plots."""
+
+from yolopoint_ros.eval.odometry import evaluate
+
+__all__ = ["evaluate"]
