@@ -1,0 +1,137 @@
+"""YoloPointFrontend end to end on a real (randomly initialised) YOLOPoint-N, and its input checks."""
+
+import numpy as np
+import pytest
+import torch
+
+from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.errors import ConfigError, InputError
+from yolopoint_ros.features.preprocess import preprocess
+from yolopoint_ros.features.yolopoint import YoloPointFrontend
+from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+from yolopoint_ros.model import build_model, save_checkpoint
+
+# A random network's heatmap is nearly flat at 1/65 and its boxes score ~0.002: thresholds low enough
+# that such a network still yields points and boxes, so shapes and mappings are exercised.
+RANDOM_NET = YoloPointConfig(detection_threshold=0.0, nms_radius=4, conf_thres_box=0.0005)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return build_model("n")
+
+
+@pytest.fixture(scope="module")
+def frontend(model):
+    return YoloPointFrontend(model, KITTI_CLASSES, RANDOM_NET, device="cpu")
+
+
+def textured(height, width, seed, channels=3):
+    rng = np.random.default_rng(seed)
+    shape = (height, width, channels) if channels > 1 else (height, width)
+    return rng.integers(0, 256, shape, dtype=np.uint8)
+
+
+def detect_counting_passes(frontend, images):
+    """frontend.detect(images) and the input shape of every network forward pass it made."""
+    passes = []
+    hook = frontend.model.register_forward_hook(lambda module, inputs, output: passes.append(inputs[0].shape))
+    try:
+        return frontend.detect(images), passes
+    finally:
+        hook.remove()
+
+
+def test_stereo_pair_goes_through_one_forward_pass(frontend):
+    (left, right), passes = detect_counting_passes(frontend, [textured(150, 170, 1), textured(150, 170, 2)])
+    assert passes == [torch.Size([2, 3, 128, 160])]
+    for features in (left, right):
+        assert len(features) > 20 and features.descriptor_dim == 64 and not features.binary
+        assert features.keypoints_px.dtype == np.float32 and features.descriptors.dtype == np.float32
+        np.testing.assert_allclose(np.linalg.norm(features.descriptors, axis=1), 1.0, atol=1e-5)
+        # centre crop of 150×170 starts at (x 5, y 11); border 4 is measured inside the crop
+        assert features.keypoints_px[:, 0].min() >= 5 + 4 and features.keypoints_px[:, 0].max() < 5 + 160 - 4
+        assert features.keypoints_px[:, 1].min() >= 11 + 4 and features.keypoints_px[:, 1].max() < 11 + 128 - 4
+        boxes = features.boxes
+        assert len(boxes) > 0 and boxes.shape[1] == 6
+        assert boxes[:, [0, 2]].min() >= 0 and boxes[:, [0, 2]].max() <= 170
+        assert boxes[:, [1, 3]].min() >= 0 and boxes[:, [1, 3]].max() <= 150
+        assert set(boxes[:, 5].astype(int)) <= set(range(len(KITTI_CLASSES)))
+    assert not np.array_equal(left.keypoints_px, right.keypoints_px)
+
+
+def test_batched_and_single_calls_agree(frontend):
+    left, right = textured(128, 160, 3), textured(128, 160, 4)
+    pair = frontend.detect([left, right])
+    alone = frontend.detect([right])[0]
+    np.testing.assert_array_equal(pair[1].keypoints_px, alone.keypoints_px)
+    np.testing.assert_allclose(pair[1].descriptors, alone.descriptors, atol=1e-5)
+
+
+def test_mono_equals_its_grey_bgr_copy_and_rgb_is_reordered(frontend):
+    grey = textured(128, 160, 5, channels=1)
+    (mono, bgr), passes = detect_counting_passes(frontend, [grey, np.repeat(grey[:, :, None], 3, axis=2)])
+    assert len(passes) == 1  # a mono and a colour image of one size still share the pass
+    np.testing.assert_array_equal(mono.keypoints_px, bgr.keypoints_px)
+    colour = textured(128, 160, 6)
+    from_rgb, _ = preprocess(colour[:, :, ::-1], "rgb8")
+    from_bgr, _ = preprocess(colour, "bgr8")
+    assert torch.equal(from_rgb, from_bgr)
+
+
+def test_images_of_two_sizes_in_one_call(frontend):
+    small, large = frontend.detect([textured(96, 128, 7), textured(160, 192, 8)])
+    assert small.keypoints_px[:, 0].max() < 128 and large.keypoints_px[:, 0].max() > 128
+
+
+def test_pad_mode_keeps_points_inside_the_image(model):
+    padded = YoloPointFrontend(model, KITTI_CLASSES, RANDOM_NET.merged({"resize_mode": "pad"}), device="cpu")
+    features, = padded.detect([textured(100, 130, 9)])
+    assert len(features) > 20
+    assert features.keypoints_px.min() >= 4
+    assert features.keypoints_px[:, 0].max() < 130 - 4 and features.keypoints_px[:, 1].max() < 100 - 4
+
+
+def test_from_weights_drops_dont_care(tmp_path):
+    torch.manual_seed(1)
+    names = (*KITTI_CLASSES, "DontCare")
+    save_checkpoint(tmp_path / "kitti.pth.tar", build_model("n", num_classes=len(names)), names)
+    loaded = YoloPointFrontend.from_weights(tmp_path / "kitti.pth.tar", device="cpu", config=RANDOM_NET)
+    assert loaded.name == "yolopoint" and loaded.class_names == KITTI_CLASSES and loaded.descriptor_dim == 64
+    features, = loaded.detect([textured(128, 160, 10)])
+    assert len(features.boxes) > 0 and features.boxes[:, 5].max() < len(KITTI_CLASSES)
+
+
+def test_default_thresholds_give_a_random_network_no_points(model):
+    features, = YoloPointFrontend(model, KITTI_CLASSES, device="cpu").detect([textured(64, 96, 11)])
+    assert features.keypoints_px.shape == (0, 2) and features.descriptors.shape == (0, 64)
+    assert features.boxes.shape == (0, 6)
+
+
+@pytest.mark.parametrize(("image", "message"), [
+    (np.zeros((20, 200, 3), np.uint8), "200×20 .* smaller than"),
+    (np.zeros((128, 160, 3), np.float32), "dtype float32"),
+    (np.zeros((128, 160, 4), np.uint8), r"shape \(128, 160, 4\)"),
+    (np.zeros((0, 0), np.uint8), "smaller than"),
+    ("not an image", "numpy array"),
+])
+def test_bad_images_are_refused_with_the_reason(frontend, image, message):
+    with pytest.raises(InputError, match=message):
+        frontend.detect([image])
+
+
+def test_bad_setup_is_refused(model):
+    with pytest.raises(ConfigError, match="class names"):
+        YoloPointFrontend(model, ("Car",), device="cpu")
+    with pytest.raises(ConfigError, match="device"):
+        YoloPointFrontend(model, KITTI_CLASSES, device="tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="CUDA is not available"):
+            YoloPointFrontend(model, KITTI_CLASSES, device="cuda")
+
+
+def test_fp16_is_ignored_on_cpu(model):
+    frontend = YoloPointFrontend(model, KITTI_CLASSES, RANDOM_NET.merged({"fp16": True}), device="cpu")
+    features, = frontend.detect([textured(64, 96, 12)])
+    assert not frontend.half and next(frontend.model.parameters()).dtype == torch.float32 and len(features) > 0

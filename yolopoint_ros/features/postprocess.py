@@ -1,0 +1,147 @@
+"""YOLOPoint outputs -> keypoints, descriptors and boxes: small torch functions that stay on the model's device.
+
+Keypoints follow the SuperPoint protocol (softmax, depth-to-space, greedy NMS, threshold, border, top-k);
+boxes follow YOLOv5's non_max_suppression, written without torchvision.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+CELL = 8  # pixels per side of a heatmap cell and stride of the dense descriptor map
+
+
+def keypoint_heatmap(semi: torch.Tensor) -> torch.Tensor:
+    """B×65×h×w logits -> B×(8h)×(8w) keypoint probabilities (softmax, dustbin dropped, depth-to-space)."""
+    probabilities = semi.float().softmax(dim=1)[:, :-1]
+    return F.pixel_shuffle(probabilities, CELL).squeeze(1)
+
+
+def simple_nms(scores: torch.Tensor, nms_radius: int) -> torch.Tensor:
+    """Greedy non-maximum suppression in (2r+1)×(2r+1) squares, from max-pools so it runs on the GPU.
+
+    B×H×W -> the same with suppressed scores set to 0. Unlike LightGlue's two fixed rounds, the rounds
+    repeat until nothing changes, which keeps exactly what greedy NMS (take the best, suppress its square,
+    repeat) keeps when scores are distinct: every round only adds points greedy NMS keeps, and at the fixed
+    point every point is kept or within reach of a kept one.
+    """
+    if nms_radius == 0:
+        return scores
+
+    def max_pool(x: torch.Tensor) -> torch.Tensor:  # a square max is a row max of column maxes: 2k, not k², work
+        k = 2 * nms_radius + 1
+        rows = F.max_pool2d(x, kernel_size=(1, k), stride=1, padding=(0, nms_radius))
+        return F.max_pool2d(rows, kernel_size=(k, 1), stride=1, padding=(nms_radius, 0))
+
+    scores = scores.unsqueeze(1)
+    keep = scores == max_pool(scores)
+    while True:
+        suppressed = max_pool(keep.float()) > 0
+        free_scores = scores.masked_fill(suppressed, float("-inf"))
+        new_keep = keep | ((free_scores == max_pool(free_scores)) & ~suppressed)
+        if torch.equal(new_keep, keep):
+            break
+        keep = new_keep
+    return torch.where(keep, scores, torch.zeros_like(scores)).squeeze(1)
+
+
+def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshold: float, remove_borders: int,
+                      max_keypoints: int = -1, valid_hw: tuple[int, int] | None = None,
+                      ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """B×H×W heatmap -> per image (N×2 float (u, v) input pixels, N scores), best score first.
+
+    Points below the threshold are dropped before NMS (they could never suppress a stronger point, so the
+    result equals threshold-after-NMS). `valid_hw` limits points to the top-left region holding image
+    pixels (pad mode): padding is cleared before NMS and the border is measured from the valid region.
+    """
+    height, width = valid_hw or heatmap.shape[-2:]
+    inside = torch.zeros(heatmap.shape[-2:], dtype=torch.bool, device=heatmap.device)
+    inside[:height, :width] = True
+    candidates = heatmap.masked_fill(~inside | (heatmap < detection_threshold), 0.0)
+    scores = simple_nms(candidates, nms_radius)
+    b = remove_borders
+    away_from_border = torch.zeros_like(inside)
+    away_from_border[b:height - b, b:width - b] = True
+    keep = (scores > 0) & (scores >= detection_threshold) & away_from_border
+    results = []
+    for image_scores, image_keep in zip(scores, keep, strict=True):
+        ys, xs = torch.nonzero(image_keep, as_tuple=True)
+        point_scores = image_scores[ys, xs]
+        k = len(point_scores) if max_keypoints < 0 else min(max_keypoints, len(point_scores))
+        point_scores, order = torch.topk(point_scores, k)  # sorted, best first
+        keypoints_px = torch.stack((xs[order], ys[order]), dim=1).float()
+        results.append((keypoints_px, point_scores))
+    return results
+
+
+def sample_descriptors(keypoints_px: torch.Tensor, dense: torch.Tensor, cell: int = CELL) -> torch.Tensor:
+    """N×2 (u, v) input pixels, D×h×w dense map -> N×D unit descriptors, bilinear between cell centres.
+
+    Descriptor cell (i, j) sits at the centre of its 8×8 patch, pixel (8j + 3.5, 8i + 3.5): the
+    normalised grid coordinate is (2u + 1) / (8w) - 1 with align_corners=False, i.e. cell coordinate
+    (u - 3.5) / 8 exactly. SuperPoint/LightGlue's (u - s/2 + 0.5) / (w·s - s/2 - 0.5) with
+    align_corners=True agrees at the first cell and drifts to 0.44 cell at the last one; the official
+    demo's u / (W/2) - 1 is off by up to half a cell. Points outside the outer centres take the edge value.
+    """
+    depth, h, w = dense.shape
+    size = keypoints_px.new_tensor([w * cell, h * cell])
+    grid = (2 * keypoints_px + 1) / size - 1
+    sampled = F.grid_sample(dense[None].float(), grid.view(1, 1, -1, 2), mode="bilinear",
+                            padding_mode="border", align_corners=False)
+    return F.normalize(sampled.view(depth, -1).t(), p=2, dim=1)
+
+
+def xywh_to_xyxy(boxes: torch.Tensor) -> torch.Tensor:
+    """N×4 (x_center, y_center, w, h) -> N×4 (x_min, y_min, x_max, y_max)."""
+    centre, half = boxes[:, :2], boxes[:, 2:4] / 2
+    return torch.cat((centre - half, centre + half), dim=1)
+
+
+def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """N×4 and M×4 xyxy boxes -> N×M intersection over union."""
+    top_left = torch.maximum(a[:, None, :2], b[None, :, :2])
+    bottom_right = torch.minimum(a[:, None, 2:], b[None, :, 2:])
+    intersection = (bottom_right - top_left).clamp(min=0).prod(dim=2)
+    area_a = (a[:, 2:] - a[:, :2]).prod(dim=1)
+    area_b = (b[:, 2:] - b[:, :2]).prod(dim=1)
+    return intersection / (area_a[:, None] + area_b[None, :] - intersection).clamp(min=1e-9)
+
+
+def greedy_box_nms(boxes: torch.Tensor, iou_threshold: float, groups: torch.Tensor | None = None) -> torch.Tensor:
+    """Indices kept by greedy NMS over N×4 xyxy boxes already sorted best first (torchvision.ops.nms semantics).
+
+    A box is dropped when a kept, better box of the same group overlaps it by IoU > threshold. Solved as a
+    fixed point on the GPU (Cluster-NMS): box j's fate depends only on better boxes, so each round settles
+    at least one more box and the fixed point is the greedy answer.
+    """
+    overlaps = (box_iou(boxes, boxes) > iou_threshold).triu(diagonal=1)
+    if groups is not None:
+        overlaps &= groups[:, None] == groups[None, :]
+    keep = torch.ones(len(boxes), dtype=torch.bool, device=boxes.device)
+    while True:
+        new_keep = ~(overlaps & keep[:, None]).any(dim=0)
+        if torch.equal(new_keep, keep):
+            return torch.nonzero(keep).squeeze(1)
+        keep = new_keep
+
+
+def box_nms(predictions: torch.Tensor, conf_threshold: float, iou_threshold: float, agnostic: bool = True,
+            max_det: int = 1000, max_candidates: int = 4096) -> list[torch.Tensor]:
+    """Decoded B×N×(5+nc) YOLO predictions -> per image M×6 (x_min, y_min, x_max, y_max, score, class_id).
+
+    YOLOv5's non_max_suppression with one label per box: objectness > conf, score = objectness × best class
+    score > conf, best first, then greedy NMS per class (or across classes when agnostic), at most max_det.
+    At most `max_candidates` best boxes enter NMS (its IoU matrix is quadratic).
+    """
+    results = []
+    for image_predictions in predictions.float():
+        candidates = image_predictions[image_predictions[:, 4] > conf_threshold]
+        score, class_id = (candidates[:, 5:] * candidates[:, 4:5]).max(dim=1)
+        confident = score > conf_threshold
+        score, class_id, boxes = score[confident], class_id[confident], xywh_to_xyxy(candidates[confident, :4])
+        order = score.argsort(descending=True)[:max_candidates]
+        score, class_id, boxes = score[order], class_id[order], boxes[order]
+        kept = greedy_box_nms(boxes, iou_threshold, None if agnostic else class_id)[:max_det]
+        results.append(torch.cat((boxes[kept], score[kept, None], class_id[kept, None].float()), dim=1))
+    return results

@@ -1,0 +1,110 @@
+"""The YOLOPoint frontend: images -> one network pass per batch -> Features in original-image pixels."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from yolopoint_ros.errors import ConfigError
+from yolopoint_ros.features.base import Features
+from yolopoint_ros.features.postprocess import box_nms, extract_keypoints, keypoint_heatmap, sample_descriptors
+from yolopoint_ros.features.preprocess import ImageTransform, frontend_encoding, preprocess_batch
+from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+from yolopoint_ros.model import YOLOPoint, load_checkpoint
+from yolopoint_ros.model.checkpoint import IGNORED_CLASS
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """'auto' -> CUDA when available, else CPU; an unavailable or unknown device is a ConfigError."""
+    if str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        resolved = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ConfigError(f"device {device!r} is not a torch device: use 'auto', 'cpu' or 'cuda'") from exc
+    if resolved.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device {device!r} was asked for but CUDA is not available: use 'auto' or 'cpu'")
+    if resolved.type not in ("cpu", "cuda"):
+        raise ConfigError(f"device {device!r} is not supported: use 'auto', 'cpu' or 'cuda'")
+    return resolved
+
+
+class YoloPointFrontend:
+    """Frontend (features/base.py) running a YOLOPoint network: keypoints, descriptors and boxes in one pass.
+
+    `class_names` lists one name per Detect class channel as the checkpoint stores them; `DontCare` is
+    dropped (its channel never yields a box) and `self.class_names` is the rest, index = class_id.
+    The model is moved to `device`, put in eval mode and, with config.fp16 on CUDA, converted to half.
+    """
+
+    name = "yolopoint"
+
+    def __init__(self, model: YOLOPoint, class_names: Sequence[str], config: YoloPointConfig | None = None,
+                 device: str | torch.device = "auto"):
+        self.config = config or YoloPointConfig()
+        if len(class_names) != model.num_classes:
+            raise ConfigError(
+                f"{len(class_names)} class names for a YOLOPoint with {model.num_classes} classes: "
+                "pass one name per class of the checkpoint"
+            )
+        self.device = resolve_device(device)
+        self.half = self.config.fp16 and self.device.type == "cuda"
+        self.model = model.to(self.device).eval()
+        if self.half:
+            self.model.half()
+        kept = [i for i, n in enumerate(class_names) if n != IGNORED_CLASS]
+        self.class_names: tuple[str, ...] = tuple(class_names[i] for i in kept)
+        # Columns of the decoded predictions that NMS sees: box, objectness, then the kept classes only,
+        # so a DontCare box can neither be reported nor suppress a real one.
+        self._prediction_columns = torch.tensor([0, 1, 2, 3, 4] + [5 + i for i in kept], device=self.device)
+
+    @classmethod
+    def from_weights(cls, path: str | os.PathLike, device: str | torch.device = "auto",
+                     config: YoloPointConfig | None = None) -> YoloPointFrontend:
+        """Load a YOLOPoint checkpoint (official .pth.tar or ours) and wrap it."""
+        model, info = load_checkpoint(path)
+        return cls(model, info.file_names, config, device)
+
+    @property
+    def descriptor_dim(self) -> int:
+        return self.model.descriptor_dim
+
+    def detect(self, images: list[np.ndarray]) -> list[Features]:
+        """H×W (mono) or H×W×3 BGR uint8 images -> one Features each; same-size images share one forward pass."""
+        by_size: dict[tuple[int, ...], list[int]] = {}
+        for index, image in enumerate(images):
+            by_size.setdefault(tuple(getattr(image, "shape", ())[:2]), []).append(index)
+        results: list[Features | None] = [None] * len(images)
+        for indices in by_size.values():
+            for index, features in zip(indices, self._detect_batch([images[i] for i in indices]), strict=True):
+                results[index] = features
+        return results  # type: ignore[return-value]  (every slot is filled)
+
+    @torch.inference_mode()
+    def _detect_batch(self, images: list[np.ndarray]) -> list[Features]:
+        cfg = self.config
+        encodings = [frontend_encoding(image) for image in images]
+        x, transforms = preprocess_batch(images, encodings, cfg.resize_mode, self.device)
+        outputs = self.model(x.half() if self.half else x)
+        keypoints = extract_keypoints(keypoint_heatmap(outputs["semi"]), cfg.nms_radius, cfg.detection_threshold,
+                                      cfg.remove_borders, cfg.max_keypoints, transforms[0].valid_hw)
+        decoded = outputs["objects"][0].index_select(2, self._prediction_columns)
+        boxes = box_nms(decoded, cfg.conf_thres_box, cfg.iou_thres_box, cfg.agnostic_nms, cfg.max_det)
+        return [
+            self._to_features(keypoints_px, scores, sample_descriptors(keypoints_px, dense), image_boxes, transform)
+            for (keypoints_px, scores), dense, image_boxes, transform
+            in zip(keypoints, outputs["desc"], boxes, transforms, strict=True)
+        ]
+
+    @staticmethod
+    def _to_features(keypoints_px: torch.Tensor, scores: torch.Tensor, descriptors: torch.Tensor,
+                     boxes: torch.Tensor, transform: ImageTransform) -> Features:
+        return Features(
+            transform.keypoints_to_original(keypoints_px).cpu().numpy().astype(np.float32),
+            scores.cpu().numpy().astype(np.float32),
+            descriptors.cpu().numpy().astype(np.float32),
+            transform.boxes_to_original(boxes).cpu().numpy().astype(np.float32),
+        )

@@ -1,0 +1,61 @@
+"""Settings of the YOLOPoint frontend: defaults of the official KITTI inference config, checked on creation.
+
+Kept free of torch so the node can declare its parameters from it without loading the network.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from yolopoint_ros.errors import ConfigError
+
+RESIZE_MODES = ("crop", "pad")
+
+
+@dataclass(frozen=True)
+class YoloPointConfig:
+    """Pre- and post-processing settings. Defaults = the official `configs/kitti_inference.yaml`.
+
+    detection_threshold 0.12 and nms_radius 8 are that file's values (its training configs use 0.015
+    and 4, which give many more, weaker points); max_det 1000 is its value too (YOLOv5's default is 300).
+    """
+
+    detection_threshold: float = 0.12  # keypoint heatmap probability to keep a point
+    nms_radius: int = 8  # px; a kept point suppresses its (2r+1)×(2r+1) square
+    remove_borders: int = 4  # px; points this close to the image border are dropped
+    max_keypoints: int = -1  # best-scoring points kept per image; -1 keeps all
+    conf_thres_box: float = 0.4  # objectness × class score to keep a box
+    iou_thres_box: float = 0.45  # boxes overlapping a better one by more than this IoU are dropped
+    agnostic_nms: bool = True  # box NMS across classes (True in the KITTI inference config)
+    max_det: int = 1000  # boxes kept per image
+    resize_mode: str = "crop"  # 'crop': official centre crop to multiples of 32; 'pad': pad bottom/right
+    fp16: bool = False  # half-precision network on CUDA (ignored on CPU)
+
+    def __post_init__(self) -> None:
+        for name in ("detection_threshold", "conf_thres_box", "iou_thres_box"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                raise ConfigError(f"YoloPointConfig.{name}={value!r} is out of range: use a number in [0, 1]")
+        for name, minimum in (("nms_radius", 0), ("remove_borders", 0), ("max_det", 1), ("max_keypoints", -1)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+                raise ConfigError(f"YoloPointConfig.{name}={value!r} is out of range: use an integer >= {minimum}")
+        if self.max_keypoints == 0:
+            raise ConfigError("YoloPointConfig.max_keypoints=0 would drop every point: use -1 (all) or >= 1")
+        if self.resize_mode not in RESIZE_MODES:
+            raise ConfigError(
+                f"YoloPointConfig.resize_mode={self.resize_mode!r} is unknown: use one of {', '.join(RESIZE_MODES)}"
+            )
+
+    def merged(self, overrides: Mapping[str, object] | None) -> YoloPointConfig:
+        """A copy with `overrides` applied; unknown keys are refused with the list of known ones."""
+        overrides = dict(overrides or {})
+        known = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise ConfigError(
+                f"unknown YOLOPoint setting(s) {', '.join(unknown)}: use one of {', '.join(sorted(known))}"
+            )
+        return dataclasses.replace(self, **overrides)
