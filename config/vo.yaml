@@ -1,0 +1,75 @@
+# vo_node (yolopoint_vo) parameters with their defaults; `vo_node --help` describes each one.
+# Use: ros2 run yolopoint_ros vo_node --ros-args --params-file config/vo.yaml
+# class_names is read-only and comes from the frontend (the checkpoint's classes).
+yolopoint_vo:
+  ros__parameters:
+    # feature frontend: orb, sift or yolopoint
+    frontend: "orb"
+    # YOLOPoint checkpoint (.pth.tar), required by the yolopoint frontend
+    weights: ""
+    # keypoints per image of the orb and sift frontends
+    num_features: 2000
+    # torch device of the yolopoint frontend: auto, cpu or cuda
+    device: "auto"
+    # QoS of the image/camera_info subscriptions: sensor_data (best effort) or reliable
+    input_qos: "sensor_data"
+    # left/right images kept while waiting for the other image of a stamp
+    stereo_queue_size: 10
+    # frame_id of ~/odometry and ~/path
+    odom_frame: "odom"
+    # child_frame_id of ~/odometry; empty = the image's frame_id
+    base_frame: ""
+    # poses kept in ~/path (oldest dropped first)
+    path_length: 1000
+    # KITTI poses file (T_world_cam, camera axes) written and flushed per frame; restarted on reset; empty = none
+    trajectory_file: ""
+    # stereo (left-right triangulation + PnP, metric) or mono (essential matrix, unit steps)
+    mode: "stereo"
+    # boxes of the dynamic filter: model (the frontend's) or none (no filtering)
+    box_source: "model"
+    # class names whose boxes remove keypoints
+    dynamic_classes: ["Pedestrian", "Car", "Truck", "Cyclist", "Van", "Tram"]
+    # boxes grow by this many pixels on every side before filtering
+    box_margin_px: 5.0
+    # largest L2 distance of a float-descriptor match (SuperPoint 0.7)
+    max_l2_distance: 0.7
+    # largest Hamming distance (bits) of a binary-descriptor match
+    max_hamming_distance: 64
+    # Lowe ratio test threshold; 0 disables it
+    ratio_test: 0.0
+    # stereo: largest |v_left - v_right| of a left-right match
+    epipolar_tolerance_px: 1.5
+    # stereo: smallest accepted disparity
+    min_disparity_px: 1.0
+    # stereo: largest accepted disparity
+    max_disparity_px: 256.0
+    # stereo: triangulated points farther than this are not used
+    max_depth_m: 80.0
+    # PnP RANSAC reprojection threshold
+    pnp_reprojection_px: 2.0
+    # PnP RANSAC iterations
+    pnp_iterations: 200
+    # PnP RANSAC confidence
+    pnp_confidence: 0.999
+    # refine the PnP pose with Levenberg-Marquardt on its inliers
+    pnp_refine: true
+    # fewer inliers than this gives state WEAK (covariance inflated)
+    min_inliers: 30
+    # fewer matches/inliers than this gives state LOST
+    lost_inliers: 8
+    # mono: essential matrix estimator, ransac or usac
+    essential_method: "ransac"
+    # mono: essential matrix RANSAC threshold
+    essential_threshold_px: 1.0
+    # mono: essential matrix RANSAC confidence
+    essential_confidence: 0.999
+    # step used when LOST: constant_velocity or identity
+    lost_motion: "constant_velocity"
+    # step translation sigma at reference_inliers inliers
+    sigma_translation_m: 0.02
+    # step rotation sigma at reference_inliers inliers
+    sigma_rotation_deg: 0.1
+    # inlier count at which the step sigmas apply (they scale with 1/inliers)
+    reference_inliers: 200
+    # covariance factor when LOST
+    lost_covariance_scale: 10000.0

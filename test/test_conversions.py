@@ -1,0 +1,219 @@
+"""Message <-> numpy conversions: image round trips with padded rows, PointCloud2 tables, camera, REP-103."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sensor_msgs.msg import CameraInfo, Image, PointField
+from std_msgs.msg import Header
+
+from yolopoint_ros.errors import InputError
+from yolopoint_ros.features.base import Features
+from yolopoint_ros.ros.conversions import (
+    R_BODY_CAM,
+    cam_to_body,
+    camera_from_info,
+    copy_header,
+    detections_to_pointcloud2,
+    image_to_numpy,
+    keypoints_to_pointcloud2,
+    numpy_to_image,
+    pointcloud2_to_structured,
+    pose_from_matrix,
+    rotate_covariance,
+    rotation_to_quaternion,
+    rotation_vector,
+    structured_to_pointcloud2,
+)
+
+CHANNELS = {"mono8": 1, "bgr8": 3, "rgb8": 3}
+
+
+def padded_image_msg(pixels: np.ndarray, encoding: str, padding: int) -> Image:
+    """An Image whose rows carry `padding` junk bytes after the pixels, as some drivers publish."""
+    height, width = pixels.shape[:2]
+    row_bytes = width * CHANNELS[encoding]
+    rows = np.full((height, row_bytes + padding), 0xAB, np.uint8)
+    rows[:, :row_bytes] = pixels.reshape(height, row_bytes)
+    return Image(height=height, width=width, encoding=encoding, step=row_bytes + padding, data=rows.tobytes())
+
+
+@settings(max_examples=60, deadline=None)
+@given(height=st.integers(1, 40), width=st.integers(1, 40), encoding=st.sampled_from(sorted(CHANNELS)),
+       padding=st.integers(0, 9), seed=st.integers(0, 2**31))
+def test_image_to_numpy_honours_step_and_encoding(height, width, encoding, padding, seed):
+    shape = (height, width) if encoding == "mono8" else (height, width, 3)
+    pixels = np.random.default_rng(seed).integers(0, 256, shape, dtype=np.uint8)
+    image = image_to_numpy(padded_image_msg(pixels, encoding, padding))
+    expected = pixels[:, :, ::-1] if encoding == "rgb8" else pixels
+    assert image.dtype == np.uint8 and image.flags.c_contiguous
+    np.testing.assert_array_equal(image, expected)
+
+
+@settings(max_examples=40, deadline=None)
+@given(height=st.integers(1, 30), width=st.integers(1, 30), encoding=st.sampled_from(sorted(CHANNELS)),
+       seed=st.integers(0, 2**31))
+def test_numpy_to_image_round_trips(height, width, encoding, seed):
+    shape = (height, width) if encoding == "mono8" else (height, width, 3)
+    pixels = np.random.default_rng(seed).integers(0, 256, shape, dtype=np.uint8)
+    header = Header(frame_id="cam")
+    header.stamp.sec, header.stamp.nanosec = 12, 345
+    msg = numpy_to_image(pixels, header, encoding)
+    assert msg.step == width * CHANNELS[encoding] and msg.header.frame_id == "cam"
+    back = image_to_numpy(msg)
+    # image_to_numpy hands BGR: an rgb8 message's channels come back reversed.
+    np.testing.assert_array_equal(back, pixels[:, :, ::-1] if encoding == "rgb8" else pixels)
+
+
+def test_unpadded_mono_image_is_a_view_of_the_message_buffer():
+    msg = numpy_to_image(np.zeros((4, 6), np.uint8), encoding="mono8")
+    image = image_to_numpy(msg)
+    assert not image.flags.owndata
+
+
+@pytest.mark.parametrize(("encoding", "words"), [("mono16", "16-bit"), ("yuv422", "mono8, bgr8 or rgb8"),
+                                                  ("bgra8", "alpha")])
+def test_unsupported_encodings_are_refused_with_a_hint(encoding, words):
+    msg = Image(height=2, width=2, encoding=encoding, step=8, data=bytes(16))
+    with pytest.raises(InputError, match=words):
+        image_to_numpy(msg)
+
+
+def test_bad_image_geometry_is_refused():
+    with pytest.raises(InputError, match="empty"):
+        image_to_numpy(Image(height=0, width=5, encoding="mono8", step=5, data=b""))
+    with pytest.raises(InputError, match="truncated"):
+        image_to_numpy(Image(height=2, width=5, encoding="mono8", step=5, data=bytes(9)))
+    with pytest.raises(InputError, match="step 4 is smaller"):
+        image_to_numpy(Image(height=2, width=5, encoding="mono8", step=4, data=bytes(8)))
+    with pytest.raises(InputError, match="uint8"):
+        numpy_to_image(np.zeros((3, 3), np.float32), encoding="mono8")
+
+
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(0, 50), descriptor_dim=st.integers(2, 70), seed=st.integers(0, 2**31))
+def test_pointcloud2_round_trips_a_structured_array(n, descriptor_dim, seed):
+    rng = np.random.default_rng(seed)
+    dtype = np.dtype([("u", "<f4"), ("flag", "u1"), ("id", "<i4"), ("d", "<f8"), ("desc", "<f4", (descriptor_dim,))])
+    points = np.zeros(n, dtype)
+    points["u"] = rng.normal(size=n)
+    points["flag"] = rng.integers(0, 255, n)
+    points["id"] = rng.integers(-1000, 1000, n)
+    points["d"] = rng.normal(size=n)
+    points["desc"] = rng.normal(size=(n, descriptor_dim))
+    msg = structured_to_pointcloud2(points)
+    assert (msg.height, msg.width, msg.point_step, msg.row_step) == (1, n, dtype.itemsize, dtype.itemsize * n)
+    assert msg.is_dense
+    assert [f.count for f in msg.fields] == [1, 1, 1, 1, descriptor_dim]
+    back = pointcloud2_to_structured(msg)
+    for name in dtype.names:
+        np.testing.assert_array_equal(back[name], points[name])
+
+
+def test_pointcloud2_reader_skips_row_padding_and_reports_nan_as_not_dense():
+    points = np.zeros(3, [("x", "<f4"), ("y", "<f4")])
+    points["x"] = [1.0, np.nan, 3.0]
+    msg = structured_to_pointcloud2(points)
+    assert not msg.is_dense
+    # Re-shape as 3 rows of 1 point each with 4 padding bytes per row.
+    rows = np.zeros((3, 12), np.uint8)
+    rows[:, :8] = np.frombuffer(bytes(msg.data), np.uint8).reshape(3, 8)
+    msg.height, msg.width, msg.row_step, msg.data = 3, 1, 12, rows.tobytes()
+    back = pointcloud2_to_structured(msg)
+    np.testing.assert_array_equal(back["x"], points["x"])
+
+
+def test_keypoints_and_detections_tables_have_the_topic_api_fields():
+    rng = np.random.default_rng(0)
+    features = Features(rng.uniform(0, 100, (5, 2)).astype(np.float32), rng.uniform(size=5).astype(np.float32),
+                        rng.integers(0, 256, (5, 32), dtype=np.uint8), np.zeros((0, 6), np.float32), binary=True)
+    header = Header(frame_id="cam")
+    cloud = keypoints_to_pointcloud2(features, np.arange(5, dtype=np.int32), header)
+    layout = [(f.name, f.datatype, f.count) for f in cloud.fields]
+    assert layout == [("u", PointField.FLOAT32, 1), ("v", PointField.FLOAT32, 1), ("score", PointField.FLOAT32, 1),
+                      ("track_id", PointField.INT32, 1), ("descriptor", PointField.FLOAT32, 256)]
+    back = pointcloud2_to_structured(cloud)
+    np.testing.assert_array_equal(back["u"], features.keypoints_px[:, 0])
+    # Unpacked bits: squared L2 between two descriptors = Hamming distance of the packed bytes.
+    hamming = int(np.unpackbits(features.descriptors[0] ^ features.descriptors[1]).sum())
+    assert np.sum((back["descriptor"][0] - back["descriptor"][1]) ** 2) == hamming
+
+    boxes = np.array([[1, 2, 30, 40, 0.9, 1], [5, 6, 7, 8, 0.5, 0]], np.float32)
+    table = pointcloud2_to_structured(detections_to_pointcloud2(boxes, np.array([True, False]), header))
+    assert table.dtype.names == ("x_min", "y_min", "x_max", "y_max", "score", "class_id", "dynamic")
+    assert table["class_id"].tolist() == [1, 0] and table["dynamic"].tolist() == [1, 0]
+    assert table["x_max"].tolist() == [30.0, 7.0]
+
+
+def stereo_infos(fx=718.856, baseline=0.537, width=1241, height=376):
+    left, right = CameraInfo(width=width, height=height), CameraInfo(width=width, height=height)
+    P = np.array([[fx, 0, 607.19, 0], [0, fx, 185.22, 0], [0, 0, 1, 0]], float)
+    left.p = P.reshape(-1).tolist()
+    P[0, 3] = -fx * baseline
+    right.p = P.reshape(-1).tolist()
+    return left, right
+
+
+def test_camera_from_info_reads_p_and_the_stereo_baseline():
+    left, right = stereo_infos()
+    camera = camera_from_info(left, right)
+    assert camera.fx == pytest.approx(718.856) and camera.cy == pytest.approx(185.22)
+    assert camera.baseline_m == pytest.approx(0.537) and (camera.width, camera.height) == (1241, 376)
+    mono = CameraInfo(width=64, height=48, k=[100.0, 0, 32, 0, 100.0, 24, 0, 0, 1])
+    assert camera_from_info(mono).cx == 32 and not camera_from_info(mono).is_stereo
+
+
+def test_camera_from_info_refuses_unusable_calibrations():
+    left, right = stereo_infos()
+    right.p = left.p
+    with pytest.raises(InputError, match="baseline"):
+        camera_from_info(left, right)
+    with pytest.raises(InputError, match="intrinsics"):
+        camera_from_info(CameraInfo(width=64, height=48))
+    left.p = [float("nan")] * 12
+    with pytest.raises(InputError, match="intrinsics"):
+        camera_from_info(left)
+
+
+def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    axis = axis / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def test_camera_moving_forward_and_turning_left_is_rep103_plus_x_and_plus_yaw():
+    T_world_cam = np.eye(4)
+    T_world_cam[:3, 3] = [0.0, 0.0, 2.0]  # camera z forward
+    # Turning left = rotating about the camera's -y axis (y points down).
+    T_world_cam[:3, :3] = rotation_about(np.array([0.0, -1.0, 0.0]), 0.3)
+    T_odom_base = cam_to_body(T_world_cam)
+    np.testing.assert_allclose(T_odom_base[:3, 3], [2.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(rotation_vector(T_odom_base[:3, :3]), [0.0, 0.0, 0.3], atol=1e-12)
+    pose = pose_from_matrix(T_odom_base)
+    assert pose.position.x == pytest.approx(2.0)
+    assert pose.orientation.z == pytest.approx(np.sin(0.15)) and pose.orientation.w == pytest.approx(np.cos(0.15))
+
+
+@settings(max_examples=50, deadline=None)
+@given(axis=st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda a: np.linalg.norm(a) > 0.1),
+       angle=st.floats(0.0, 3.1))
+def test_quaternion_and_rotation_vector_agree_with_the_rotation(axis, angle):
+    axis = np.asarray(axis) / np.linalg.norm(axis)
+    R = rotation_about(axis, angle)
+    qx, qy, qz, qw = rotation_to_quaternion(R)
+    np.testing.assert_allclose([qx, qy, qz], np.sin(angle / 2) * axis, atol=1e-9)
+    assert qw == pytest.approx(np.cos(angle / 2), abs=1e-9)
+    np.testing.assert_allclose(rotation_vector(R), angle * axis, atol=1e-6)
+
+
+def test_rotate_covariance_moves_camera_z_variance_to_body_x():
+    covariance = np.diag([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    np.testing.assert_allclose(np.diag(rotate_covariance(covariance, R_BODY_CAM)), [3, 1, 2, 6, 4, 5])
+
+
+def test_copy_header_is_a_new_object_with_the_same_stamp():
+    header = Header(frame_id="a")
+    header.stamp.sec, header.stamp.nanosec = 5, 7
+    copy = copy_header(header, frame_id="b")
+    header.stamp.sec = 9
+    assert (copy.stamp.sec, copy.stamp.nanosec, copy.frame_id) == (5, 7, "b")

@@ -1,0 +1,1 @@
+"""ROS 2 layer: nodes and message conversions; rclpy is imported only here."""

@@ -1,0 +1,257 @@
+"""ROS message <-> numpy: images, PointCloud2 tables, CameraInfo -> Camera, KITTI poses -> REP-103 Odometry."""
+
+from __future__ import annotations
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+from std_msgs.msg import Header
+
+from yolopoint_ros.errors import InputError
+from yolopoint_ros.features.base import BOX_COLUMNS, Features
+from yolopoint_ros.vo.camera import Camera
+
+# Channels per supported 8-bit encoding; the node hands mono as H×W and colour as H×W×3 BGR.
+_CHANNELS = {"mono8": 1, "bgr8": 3, "rgb8": 3}
+_UNSUPPORTED_HINT = {
+    "mono16": "16-bit images are not supported: publish mono8 (e.g. scale to 8 bit in the camera driver)",
+    "16UC1": "16-bit images are not supported: publish mono8",
+    "bgra8": "publish bgr8 (drop the alpha channel)",
+    "rgba8": "publish rgb8 (drop the alpha channel)",
+}
+
+# numpy dtype <-> PointField datatype (little-endian, as ROS 2 on every supported platform).
+_FIELD_TYPES: dict[np.dtype, int] = {
+    np.dtype("int8"): PointField.INT8,
+    np.dtype("uint8"): PointField.UINT8,
+    np.dtype("<i2"): PointField.INT16,
+    np.dtype("<u2"): PointField.UINT16,
+    np.dtype("<i4"): PointField.INT32,
+    np.dtype("<u4"): PointField.UINT32,
+    np.dtype("<f4"): PointField.FLOAT32,
+    np.dtype("<f8"): PointField.FLOAT64,
+}
+_FIELD_DTYPES = {code: dtype for dtype, code in _FIELD_TYPES.items()}
+
+# KITTI camera axes (x right, y down, z forward) -> REP-103 body axes (x forward, y left, z up).
+R_BODY_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def stamp_to_seconds(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def copy_header(header: Header, frame_id: str | None = None) -> Header:
+    """A new Header with the same stamp and frame_id (or `frame_id` when given)."""
+    return Header(stamp=Time(sec=header.stamp.sec, nanosec=header.stamp.nanosec),
+                  frame_id=header.frame_id if frame_id is None else frame_id)
+
+
+def image_to_numpy(msg: Image) -> np.ndarray:
+    """mono8 -> H×W uint8, bgr8/rgb8 -> H×W×3 uint8 in BGR order. A view of msg.data unless rgb8 or padded.
+
+    Raises InputError for unsupported encodings, empty images and a data size that disagrees with step.
+    """
+    encoding = msg.encoding
+    channels = _CHANNELS.get(encoding)
+    if channels is None:
+        hint = _UNSUPPORTED_HINT.get(encoding, "publish mono8, bgr8 or rgb8")
+        raise InputError(f"image encoding {encoding!r} is not supported: {hint}")
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height == 0 or width == 0:
+        raise InputError(f"image is empty ({width}x{height}): the camera published no pixels")
+    row_bytes = width * channels
+    if step < row_bytes:
+        raise InputError(f"image step {step} is smaller than width*channels = {row_bytes} ({encoding}): "
+                         "fix the publisher's step field")
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if data.size != step * height:
+        raise InputError(f"image data has {data.size} bytes, expected step*height = {step}*{height} = "
+                         f"{step * height}: the message is truncated or its step is wrong")
+    rows = data.reshape(height, step)[:, :row_bytes]
+    image = rows.reshape(height, width) if channels == 1 else rows.reshape(height, width, 3)
+    if encoding == "rgb8":
+        image = image[:, :, ::-1]
+    # OpenCV needs contiguous rows; only padded or rgb8 images pay for a copy.
+    return np.ascontiguousarray(image)
+
+
+def numpy_to_image(image: np.ndarray, header: Header | None = None, encoding: str = "bgr8") -> Image:
+    """H×W uint8 (mono8) or H×W×3 uint8 (bgr8 or rgb8, channels taken as they are) -> sensor_msgs/Image."""
+    image = np.asarray(image)
+    channels = _CHANNELS.get(encoding)
+    if channels is None:
+        raise InputError(f"cannot encode an image as {encoding!r}: use mono8, bgr8 or rgb8")
+    expected_ndim = 2 if channels == 1 else 3
+    if image.dtype != np.uint8 or image.ndim != expected_ndim or (channels == 3 and image.shape[2] != 3):
+        raise InputError(f"{encoding} needs a uint8 array of shape {'H×W' if channels == 1 else 'H×W×3'}, "
+                         f"got {image.dtype} {image.shape}")
+    if image.shape[0] == 0 or image.shape[1] == 0:
+        raise InputError(f"image is empty ({image.shape}): nothing to publish")
+    height, width = image.shape[:2]
+    return Image(header=header if header is not None else Header(), height=height, width=width,
+                 encoding=encoding, is_bigendian=0, step=width * channels,
+                 data=np.ascontiguousarray(image).tobytes())
+
+
+def structured_to_pointcloud2(points: np.ndarray, header: Header | None = None) -> PointCloud2:
+    """A 1-D numpy structured array -> an unordered PointCloud2 (height 1); sub-array fields get count > 1."""
+    points = np.ascontiguousarray(points)
+    if points.dtype.names is None or points.ndim != 1:
+        raise InputError(f"PointCloud2 needs a 1-D structured array, got dtype {points.dtype} ndim {points.ndim}")
+    fields = []
+    is_dense = True
+    for name in points.dtype.names:
+        field_dtype, offset = points.dtype.fields[name][:2]
+        base, shape = (field_dtype.base, field_dtype.shape) if field_dtype.subdtype else (field_dtype, ())
+        code = _FIELD_TYPES.get(base)
+        if code is None:
+            raise InputError(f"PointCloud2 field {name!r} has dtype {base.str}, which PointField cannot hold: "
+                             "use a little-endian int8..int32, uint8..uint32, float32 or float64")
+        fields.append(PointField(name=name, offset=offset, datatype=code, count=int(np.prod(shape, dtype=int))))
+        if base.kind == "f" and not np.all(np.isfinite(points[name])):
+            is_dense = False
+    width = len(points)
+    return PointCloud2(header=header if header is not None else Header(), height=1, width=width,
+                       fields=fields, is_bigendian=False, point_step=points.dtype.itemsize,
+                       row_step=points.dtype.itemsize * width, data=points.tobytes(), is_dense=is_dense)
+
+
+def keypoints_dtype(descriptor_dim: int) -> np.dtype:
+    """One `~/keypoints` point: u, v, score (float32), track_id (int32), descriptor (float32 × D)."""
+    return np.dtype([("u", "<f4"), ("v", "<f4"), ("score", "<f4"), ("track_id", "<i4"),
+                     ("descriptor", "<f4", (descriptor_dim,))])
+
+
+DETECTIONS_DTYPE = np.dtype([("x_min", "<f4"), ("y_min", "<f4"), ("x_max", "<f4"), ("y_max", "<f4"),
+                             ("score", "<f4"), ("class_id", "<i4"), ("dynamic", "u1")])
+
+
+def keypoints_to_pointcloud2(features: Features, track_ids: np.ndarray, header: Header) -> PointCloud2:
+    """Static keypoints -> `~/keypoints`. Binary descriptors are unpacked to 0/1 floats (D = 8 × bytes), so
+    the squared L2 distance of two of them is their Hamming distance."""
+    descriptors = np.unpackbits(features.descriptors, axis=1) if features.binary else features.descriptors
+    descriptor_dim = descriptors.shape[1] if descriptors.ndim == 2 else 0
+    points = np.empty(len(features), keypoints_dtype(descriptor_dim))
+    points["u"] = features.keypoints_px[:, 0]
+    points["v"] = features.keypoints_px[:, 1]
+    points["score"] = features.scores
+    points["track_id"] = track_ids
+    points["descriptor"] = descriptors.reshape(len(features), descriptor_dim)
+    return structured_to_pointcloud2(points, header)
+
+
+def detections_to_pointcloud2(boxes: np.ndarray, dynamic_mask: np.ndarray, header: Header) -> PointCloud2:
+    """M×6 boxes (Features.boxes columns) and their dynamic flags -> the `~/detections` table."""
+    table = np.empty(len(boxes), DETECTIONS_DTYPE)
+    for column, name in enumerate(BOX_COLUMNS):
+        table[name] = boxes[:, column]
+    table["dynamic"] = dynamic_mask
+    return structured_to_pointcloud2(table, header)
+
+
+def pointcloud2_dtype(msg: PointCloud2) -> np.dtype:
+    """The structured dtype (with offsets and padding) that one point of `msg` has."""
+    names, formats, offsets = [], [], []
+    for field in msg.fields:
+        base = _FIELD_DTYPES.get(field.datatype)
+        if base is None:
+            raise InputError(f"PointCloud2 field {field.name!r} has unknown datatype {field.datatype}")
+        if msg.is_bigendian:
+            base = base.newbyteorder(">")
+        names.append(field.name)
+        formats.append((base, (field.count,)) if field.count != 1 else base)
+        offsets.append(field.offset)
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step})
+
+
+def pointcloud2_to_structured(msg: PointCloud2) -> np.ndarray:
+    """A PointCloud2 -> a 1-D structured array of height*width points (row padding skipped)."""
+    dtype = pointcloud2_dtype(msg)
+    height, width = int(msg.height), int(msg.width)
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if msg.row_step < width * msg.point_step or data.size < height * msg.row_step:
+        raise InputError(f"PointCloud2 data has {data.size} bytes, too few for {height} rows of "
+                         f"row_step {msg.row_step} (width {width}, point_step {msg.point_step})")
+    rows = data[: height * msg.row_step].reshape(height, msg.row_step)[:, : width * msg.point_step]
+    return np.ascontiguousarray(rows).view(dtype).reshape(-1)
+
+
+def camera_from_info(left: CameraInfo, right: CameraInfo | None = None) -> Camera:
+    """A rectified Camera from camera_info: P when set (else K); stereo baseline = -P_right[0,3]/fx."""
+    P_left = np.asarray(left.p, dtype=float).reshape(3, 4)
+    if P_left[0, 0] == 0.0:
+        P_left = np.hstack([np.asarray(left.k, dtype=float).reshape(3, 3), np.zeros((3, 1))])
+    P_right = None
+    if right is not None:
+        P_right = np.asarray(right.p, dtype=float).reshape(3, 4)
+        if P_right[0, 0] == 0.0 or P_right[0, 3] >= 0.0:
+            raise InputError(f"right camera_info P[0,3] = {P_right[0, 3]} gives no stereo baseline: it must be "
+                             "-fx*baseline (negative) as in a rectified stereo calibration")
+    camera = Camera.from_projections(P_left, P_right, int(left.width), int(left.height))
+    if right is not None and (right.width, right.height) != (left.width, left.height):
+        raise InputError(f"left camera_info is {left.width}x{left.height} but the right one is "
+                         f"{right.width}x{right.height}: a rectified pair has one size")
+    return camera
+
+
+def cam_to_body(T_a_b: np.ndarray) -> np.ndarray:
+    """A 4×4 transform between KITTI camera frames -> the same transform between REP-103 body frames."""
+    T_body = np.eye(4)
+    T_body[:3, :3] = R_BODY_CAM @ T_a_b[:3, :3] @ R_BODY_CAM.T
+    T_body[:3, 3] = R_BODY_CAM @ T_a_b[:3, 3]
+    return T_body
+
+
+def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
+    """3×3 rotation -> unit quaternion (x, y, z, w), w >= 0."""
+    # Shepperd's method: pick the largest diagonal term so the square root stays well conditioned.
+    trace = np.trace(R)
+    candidates = np.array([trace, R[0, 0], R[1, 1], R[2, 2]])
+    i = int(np.argmax(candidates))
+    if i == 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
+    elif i == 1:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif i == 2:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def pose_from_matrix(T: np.ndarray) -> Pose:
+    """4×4 transform -> geometry_msgs/Pose."""
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
+    qx, qy, qz, qw = rotation_to_quaternion(T[:3, :3])
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (
+        float(qx), float(qy), float(qz), float(qw))
+    return pose
+
+
+def rotation_vector(R: np.ndarray) -> np.ndarray:
+    """3×3 rotation -> axis * angle (rad)."""
+    cos_angle = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos_angle)
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    sin_angle = np.sin(angle)
+    if sin_angle < 1e-9:
+        # Near 0 the axis term is 2θ·axis already; near π this first-order form is the best cheap guess.
+        return axis / 2.0
+    return axis * (angle / (2.0 * sin_angle))
+
+
+def rotate_covariance(covariance: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """A 6×6 (translation, rotation) covariance expressed in frame b -> frame a, with R = R_a_b."""
+    block = np.zeros((6, 6))
+    block[:3, :3] = R
+    block[3:, 3:] = R
+    return block @ covariance @ block.T

@@ -1,0 +1,64 @@
+"""Pipeline counters of vo_node and the DiagnosticStatus built from them once per second."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+from yolopoint_ros.vo.types import FrameResult, TrackingState
+
+_LEVELS = {TrackingState.OK: DiagnosticStatus.OK, TrackingState.INITIALIZING: DiagnosticStatus.OK,
+           TrackingState.WEAK: DiagnosticStatus.WARN, TrackingState.LOST: DiagnosticStatus.ERROR}
+
+
+class PipelineStats:
+    """Counts frames (processed, dropped, rejected) and keeps recent receive-to-publish latencies."""
+
+    def __init__(self, latency_window: int = 200):
+        self.latencies_ms: deque[float] = deque(maxlen=latency_window)
+        self.processed = 0
+        self.dropped = 0  # overwritten by a newer frame before the pipeline took it
+        self.rejected = 0  # bad image or camera_info, or no camera_info yet
+        self.resets = 0
+        self.last: FrameResult | None = None
+        self._period_start = time.monotonic()
+        self._period_frames = 0
+
+    def frame_done(self, received_monotonic: float, result: FrameResult) -> None:
+        self.latencies_ms.append((time.monotonic() - received_monotonic) * 1e3)
+        self.processed += 1
+        self._period_frames += 1
+        self.last = result
+
+    def status(self, name: str, hardware_id: str, unpaired: int) -> DiagnosticStatus:
+        """The status of the period since the previous call (rate) and of the recent frames (latency)."""
+        now = time.monotonic()
+        rate_hz = self._period_frames / max(now - self._period_start, 1e-9)
+        self._period_start, self._period_frames = now, 0
+        p50, p95 = (np.percentile(self.latencies_ms, [50, 95]) if self.latencies_ms else (float("nan"),) * 2)
+        last = self.last
+        state = last.state if last is not None else None
+        values = {
+            "rate_hz": f"{rate_hz:.2f}",
+            "latency_p50_ms": f"{p50:.1f}",
+            "latency_p95_ms": f"{p95:.1f}",
+            "frames_processed": str(self.processed),
+            "frames_dropped": str(self.dropped),
+            "frames_rejected": str(self.rejected),
+            "stereo_unpaired": str(unpaired),
+            "resets": str(self.resets),
+            "keypoints": str(len(last.features)) if last else "0",
+            "dynamic_keypoints": str(len(last.dynamic_keypoints_px)) if last else "0",
+            "matches": str(last.num_matches) if last else "0",
+            "inliers": str(last.num_inliers) if last else "0",
+            "state": state.value if state else "waiting",
+        }
+        if state is None:
+            level, message = DiagnosticStatus.WARN, "waiting for images and camera_info"
+        else:
+            level, message = _LEVELS[state], f"tracking {state.value}"
+        return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                                values=[KeyValue(key=k, value=v) for k, v in values.items()])

@@ -1,0 +1,116 @@
+"""vo_node's parameters as data: name, default, description, range; VOConfig defaults come from VOConfig."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from yolopoint_ros.vo.config import VOConfig
+
+ParamValue = bool | int | float | str | tuple[str, ...]
+
+_VO_DEFAULTS = {f.name: f.default for f in dataclasses.fields(VOConfig)}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One node parameter. `low`/`high` give the inclusive range of numbers, `choices` the allowed strings."""
+
+    name: str
+    default: ParamValue
+    description: str
+    read_only: bool = True
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+
+    def check(self, value: object) -> str | None:
+        """Why `value` is refused for this parameter, or None when it is fine."""
+        if self.choices and value not in self.choices:
+            return f"parameter {self.name}={value!r} is not one of {', '.join(self.choices)}"
+        if self.low is not None and isinstance(value, int | float) and not self.low <= value <= self.high:
+            return f"parameter {self.name}={value} is out of range [{self.low}, {self.high}]"
+        return None
+
+
+def _vo(name: str, description: str, low: float | None = None, high: float | None = None,
+        choices: tuple[str, ...] = ()) -> ParamSpec:
+    """A read-only parameter that maps 1:1 onto the VOConfig field of the same name."""
+    return ParamSpec(name, _VO_DEFAULTS[name], description, True, low, high, choices)
+
+
+NODE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("frontend", "orb", "feature frontend: orb, sift or yolopoint", choices=("orb", "sift", "yolopoint")),
+    ParamSpec("weights", "", "YOLOPoint checkpoint (.pth.tar), required by the yolopoint frontend"),
+    ParamSpec("num_features", 2000, "keypoints per image of the orb and sift frontends", low=1, high=100000),
+    ParamSpec("device", "auto", "torch device of the yolopoint frontend: auto, cpu or cuda",
+              choices=("auto", "cpu", "cuda")),
+    ParamSpec("input_qos", "sensor_data",
+              "QoS of the image/camera_info subscriptions: sensor_data (best effort) or reliable",
+              choices=("sensor_data", "reliable")),
+    ParamSpec("stereo_queue_size", 10, "left/right images kept while waiting for the other image of a stamp",
+              low=1, high=1000),
+    ParamSpec("odom_frame", "odom", "frame_id of ~/odometry and ~/path", read_only=False),
+    ParamSpec("base_frame", "", "child_frame_id of ~/odometry; empty = the image's frame_id", read_only=False),
+    ParamSpec("path_length", 1000, "poses kept in ~/path (oldest dropped first)", read_only=False,
+              low=1, high=1_000_000),
+    ParamSpec("trajectory_file", "",
+              "KITTI poses file (T_world_cam, camera axes) written and flushed per frame; restarted on reset; "
+              "empty = none"),
+)
+
+VO_PARAMS: tuple[ParamSpec, ...] = (
+    _vo("mode", "stereo (left-right triangulation + PnP, metric) or mono (essential matrix, unit steps)",
+        choices=("stereo", "mono")),
+    _vo("box_source", "boxes of the dynamic filter: model (the frontend's) or none (no filtering)",
+        choices=("model", "none")),
+    _vo("dynamic_classes", "class names whose boxes remove keypoints"),
+    _vo("box_margin_px", "boxes grow by this many pixels on every side before filtering", 0.0, 200.0),
+    _vo("max_l2_distance", "largest L2 distance of a float-descriptor match (SuperPoint 0.7)", 0.0, 2.0),
+    _vo("max_hamming_distance", "largest Hamming distance (bits) of a binary-descriptor match", 1, 512),
+    _vo("ratio_test", "Lowe ratio test threshold; 0 disables it", 0.0, 1.0),
+    _vo("epipolar_tolerance_px", "stereo: largest |v_left - v_right| of a left-right match", 0.0, 20.0),
+    _vo("min_disparity_px", "stereo: smallest accepted disparity", 0.0, 4096.0),
+    _vo("max_disparity_px", "stereo: largest accepted disparity", 0.0, 4096.0),
+    _vo("max_depth_m", "stereo: triangulated points farther than this are not used", 0.0, 1.0e4),
+    _vo("pnp_reprojection_px", "PnP RANSAC reprojection threshold", 0.0, 50.0),
+    _vo("pnp_iterations", "PnP RANSAC iterations", 10, 100000),
+    _vo("pnp_confidence", "PnP RANSAC confidence", 0.0, 1.0),
+    _vo("pnp_refine", "refine the PnP pose with Levenberg-Marquardt on its inliers"),
+    _vo("min_inliers", "fewer inliers than this gives state WEAK (covariance inflated)", 6, 100000),
+    _vo("lost_inliers", "fewer matches/inliers than this gives state LOST", 5, 100000),
+    _vo("essential_method", "mono: essential matrix estimator, ransac or usac", choices=("ransac", "usac")),
+    _vo("essential_threshold_px", "mono: essential matrix RANSAC threshold", 0.0, 20.0),
+    _vo("essential_confidence", "mono: essential matrix RANSAC confidence", 0.0, 1.0),
+    _vo("lost_motion", "step used when LOST: constant_velocity or identity",
+        choices=("constant_velocity", "identity")),
+    _vo("sigma_translation_m", "step translation sigma at reference_inliers inliers", 0.0, 1.0e3),
+    _vo("sigma_rotation_deg", "step rotation sigma at reference_inliers inliers", 0.0, 180.0),
+    _vo("reference_inliers", "inlier count at which the step sigmas apply (they scale with 1/inliers)",
+        1, 100000),
+    _vo("lost_covariance_scale", "covariance factor when LOST", 1.0, 1.0e12),
+)
+
+ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + VO_PARAMS
+
+CLASS_NAMES_DESCRIPTION = "class names of ~/detections class_id (index), from the frontend; read-only"
+
+
+def vo_config_from(values: dict[str, ParamValue]) -> VOConfig:
+    """VOConfig from the node's parameter values (raises ConfigError naming a bad field)."""
+    kwargs = {spec.name: values[spec.name] for spec in VO_PARAMS}
+    kwargs["dynamic_classes"] = tuple(kwargs["dynamic_classes"])
+    return VOConfig(**kwargs)
+
+
+def help_text() -> str:
+    """The parameter table printed by `vo_node --help`."""
+    lines = []
+    for spec in ALL_PARAMS:
+        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        limits = f" [{spec.low}, {spec.high}]" if spec.low is not None else ""
+        limits += f" ({' | '.join(spec.choices)})" if spec.choices else ""
+        access = "" if spec.read_only else " (changeable at run time)"
+        lines.append(f"  {spec.name} = {default!r}{limits}{access}\n      {spec.description}")
+    lines.append(f"  class_names (read-only)\n      {CLASS_NAMES_DESCRIPTION}")
+    return "\n".join(lines)

@@ -1,0 +1,388 @@
+"""The `vo_node` ROS 2 node (`yolopoint_vo`): images in, keypoints/detections/odometry out via VisualOdometry."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+import rclpy.utilities
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from std_msgs.msg import Header, String
+from std_srvs.srv import Trigger
+
+from yolopoint_ros.data.poses import TrajectoryWriter
+from yolopoint_ros.errors import ConfigError, InputError, YolopointError
+from yolopoint_ros.ros.conversions import (
+    R_BODY_CAM,
+    cam_to_body,
+    camera_from_info,
+    copy_header,
+    detections_to_pointcloud2,
+    image_to_numpy,
+    keypoints_to_pointcloud2,
+    numpy_to_image,
+    pose_from_matrix,
+    rotate_covariance,
+    rotation_vector,
+    stamp_to_seconds,
+)
+from yolopoint_ros.ros.debug_image import draw_debug_image
+from yolopoint_ros.ros.diagnostics import PipelineStats
+from yolopoint_ros.ros.parameters import ALL_PARAMS, CLASS_NAMES_DESCRIPTION, ParamSpec, help_text, vo_config_from
+from yolopoint_ros.ros.stereo_sync import StereoPairer
+from yolopoint_ros.vo.camera import Camera
+from yolopoint_ros.vo.odometry import VisualOdometry
+from yolopoint_ros.vo.types import Frame, FrameResult
+
+NODE_NAME = "yolopoint_vo"
+_THROTTLE_S = 5.0
+_UNKNOWN_TWIST_VARIANCE = 1.0e6  # finite (filters reject inf) but large enough to mean "unknown"
+
+
+@dataclass(frozen=True)
+class _Pending:
+    left: Image
+    right: Image | None
+    received_monotonic: float
+
+
+def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.low is not None and isinstance(spec.default, int) and not isinstance(spec.default, bool):
+        descriptor.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    elif spec.low is not None:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
+                                                              to_value=float(spec.high), step=0.0)]
+    if spec.choices:
+        descriptor.additional_constraints = f"one of: {', '.join(spec.choices)}"
+    return descriptor
+
+
+class VoNode(Node):
+    """Thin node: converts messages, calls VisualOdometry.process in a worker thread, converts back."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self._specs = {spec.name: spec for spec in ALL_PARAMS}
+        # Registered before declaring, so bad --ros-args/params-file values are refused at start-up too.
+        self.add_on_set_parameters_callback(self._check_parameters)
+        values = {spec.name: self.declare_parameter(
+            spec.name, list(spec.default) if isinstance(spec.default, tuple) else spec.default,
+            _descriptor(spec)).value for spec in ALL_PARAMS}
+        self._config = vo_config_from(values)
+        self._stereo = self._config.mode == "stereo"
+
+        from yolopoint_ros.features.factory import make_frontend  # the frontend may pull in torch
+        try:
+            self._frontend = make_frontend(values["frontend"], values["weights"] or None, values["device"],
+                                           values["num_features"])
+        except ConfigError as exc:
+            raise ConfigError(f"parameters frontend={values['frontend']!r}, weights={values['weights']!r}: {exc} "
+                              "(node parameter: -p weights:=PATH)") from exc
+        self._class_names = tuple(self._frontend.class_names)
+        class_names_descriptor = ParameterDescriptor(description=CLASS_NAMES_DESCRIPTION, read_only=True)
+        # rclpy cannot infer the type of an empty list: a frontend without classes leaves it unset.
+        self.declare_parameter("class_names", list(self._class_names) or Parameter.Type.STRING_ARRAY,
+                               class_names_descriptor, ignore_override=True)
+
+        self._trajectory_path = values["trajectory_file"]
+        self._trajectory = TrajectoryWriter(self._trajectory_path) if self._trajectory_path else None
+        self._vo: VisualOdometry | None = None
+        self._vo_camera: Camera | None = None
+        self._vo_lock = threading.Lock()
+        self._reset_outputs()
+
+        self._stats = PipelineStats()
+        self._pairer: StereoPairer[Image] = StereoPairer(values["stereo_queue_size"])
+        self._infos: dict[str, CameraInfo | None] = {"left": None, "right": None}
+        self._info_camera: tuple[tuple, Camera] | None = None
+        self._pending: _Pending | None = None  # the next frame for the worker
+        self._held: _Pending | None = None  # a frame that came before camera_info
+        self._wakeup = threading.Condition()
+        self._stopping = False
+
+        self._create_publishers()
+        self._create_subscriptions(values["input_qos"])
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._worker = threading.Thread(target=self._work, name="vo_worker", daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f"frontend {self._frontend.name}, mode {self._config.mode}, box_source {self._config.box_source}, "
+            f"classes {list(self._class_names)}; waiting for {self._topic('image')}"
+            + (f" and {self._topic('right/image')}" if self._stereo else ""))
+
+    # --- set-up -----------------------------------------------------------------------------------------
+    def _create_publishers(self) -> None:
+        self._keypoints_pub = self.create_publisher(PointCloud2, "~/keypoints", 10)
+        self._detections_pub = self.create_publisher(PointCloud2, "~/detections", 10)
+        self._odometry_pub = self.create_publisher(Odometry, "~/odometry", 10)
+        self._path_pub = self.create_publisher(Path, "~/path", 10)
+        self._debug_pub = self.create_publisher(Image, "~/debug_image", 2)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
+                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+        self.create_publisher(String, "~/class_names", latched).publish(
+            String(data=json.dumps(list(self._class_names))))
+
+    def _create_subscriptions(self, input_qos: str) -> None:
+        qos = qos_profile_sensor_data if input_qos == "sensor_data" else QoSProfile(depth=10)
+        self.create_subscription(CameraInfo, "camera_info", lambda m: self._on_camera_info("left", m), qos)
+        if self._stereo:
+            self.create_subscription(CameraInfo, "right/camera_info", lambda m: self._on_camera_info("right", m), qos)
+            self.create_subscription(Image, "image", lambda m: self._on_stereo_image("left", m), qos)
+            self.create_subscription(Image, "right/image", lambda m: self._on_stereo_image("right", m), qos)
+        else:
+            self.create_subscription(Image, "image", lambda m: self._submit(m, None), qos)
+
+    def _topic(self, name: str) -> str:
+        return self.resolve_topic_name(name)
+
+    def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            spec = self._specs.get(parameter.name)
+            reason = spec.check(parameter.value) if spec else None
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    # --- input ------------------------------------------------------------------------------------------
+    def _on_stereo_image(self, side: str, msg: Image) -> None:
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        unpaired_before = self._pairer.unpaired
+        pair = self._pairer.add(side, stamp_ns, msg)
+        if self._pairer.unpaired > unpaired_before:
+            self.get_logger().warning(
+                f"stereo: an image without a partner of the same stamp on {self._topic('image')} / "
+                f"{self._topic('right/image')} was dropped ({self._pairer.unpaired} so far); both cameras "
+                "must be stamped identically", throttle_duration_sec=_THROTTLE_S)
+        if pair is not None:
+            self._submit(*pair)
+
+    def _missing_camera_info(self) -> str | None:
+        for side, topic in (("left", "camera_info"), ("right", "right/camera_info")):
+            if self._infos[side] is None and (side == "left" or self._stereo):
+                return self._topic(topic)
+        return None
+
+    def _on_camera_info(self, side: str, msg: CameraInfo) -> None:
+        self._infos[side] = msg
+        if self._held is not None and self._missing_camera_info() is None:
+            held, self._held = self._held, None
+            self._hand_to_worker(held)
+
+    def _submit(self, left: Image, right: Image | None) -> None:
+        frame = _Pending(left, right, time.monotonic())
+        missing = self._missing_camera_info()
+        if self._held is not None:
+            self._stats.rejected += 1
+            self.get_logger().warning(f"no camera_info received yet on {missing}: frame skipped",
+                                      throttle_duration_sec=_THROTTLE_S)
+        # Drivers and bags often send a frame's camera_info just after its image: the frame waits for it
+        # until the next frame comes.
+        self._held = frame if missing else None
+        if not missing:
+            self._hand_to_worker(frame)
+
+    def _hand_to_worker(self, frame: _Pending) -> None:
+        """Newest frame wins: a frame still waiting for the worker is replaced (and counted as dropped)."""
+        with self._wakeup:
+            if self._pending is not None:
+                self._stats.dropped += 1
+            self._pending = frame
+            self._wakeup.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._wakeup:
+                while self._pending is None and not self._stopping:
+                    self._wakeup.wait()
+                if self._stopping:
+                    return
+                pending, self._pending = self._pending, None
+            try:
+                self._process(pending)
+            except YolopointError as exc:
+                self._stats.rejected += 1
+                self.get_logger().error(f"frame skipped: {exc}", throttle_duration_sec=_THROTTLE_S)
+            except Exception as exc:  # noqa: BLE001  (the node keeps running whatever one frame does)
+                self._stats.rejected += 1
+                self.get_logger().error(f"frame skipped after an unexpected error: {exc!r}",
+                                        throttle_duration_sec=_THROTTLE_S)
+
+    def _camera(self) -> Camera:
+        """The camera of the latest camera_info (both exist: _submit holds frames until they do)."""
+        left, right = self._infos["left"], self._infos["right"] if self._stereo else None
+        key = tuple((tuple(info.p), tuple(info.k), info.width, info.height) for info in (left, right) if info)
+        if self._info_camera is None or self._info_camera[0] != key:
+            self._info_camera = (key, camera_from_info(left, right))
+        return self._info_camera[1]
+
+    def _process(self, pending: _Pending) -> None:
+        camera = self._camera()
+        left = image_to_numpy(pending.left)
+        right = image_to_numpy(pending.right) if pending.right is not None else None
+        for side, image in (("left", left), ("right", right)):
+            if image is not None and image.shape[:2] != (camera.height, camera.width):
+                raise InputError(f"{side} image is {image.shape[1]}x{image.shape[0]} but camera_info says "
+                                 f"{camera.width}x{camera.height}: publish the camera_info of these images")
+        stamp_s = stamp_to_seconds(pending.left.header.stamp)
+        with self._vo_lock:
+            if self._last_stamp_s is not None and stamp_s < self._last_stamp_s:
+                self.get_logger().warning(f"time jumped back from {self._last_stamp_s:.3f} s to {stamp_s:.3f} s "
+                                          "(bag loop?): odometry reset")
+                self._reset_locked()
+            if self._vo is None or self._vo_camera != camera:
+                if self._vo is not None:
+                    self.get_logger().warning("camera_info changed: odometry restarts from the origin")
+                    self._reset_locked()
+                self._vo = VisualOdometry(self._frontend, camera, self._config)
+                self._vo_camera = camera
+            result = self._vo.process(Frame(stamp_s, left, right, index=self._frame_index))
+            self._frame_index += 1
+            self._publish(pending.left, left, result, stamp_s)
+            self._last_stamp_s = stamp_s
+        self._stats.frame_done(pending.received_monotonic, result)
+
+    # --- output -----------------------------------------------------------------------------------------
+    def _publish(self, msg: Image, image: np.ndarray, result: FrameResult, stamp_s: float) -> None:
+        # The pose is on disk before any message announces the frame.
+        if self._trajectory is not None:
+            self._trajectory.write(result.T_world_cam)
+        header = copy_header(msg.header)
+        self._keypoints_pub.publish(keypoints_to_pointcloud2(result.features, result.track_ids, header))
+        self._detections_pub.publish(detections_to_pointcloud2(result.boxes, result.dynamic_box_mask, header))
+        self._publish_odometry(header, result, stamp_s)
+        if self._debug_pub.get_subscription_count() > 0:
+            drawn = draw_debug_image(image, result, self._class_names, *self._previous_tracks)
+            self._debug_pub.publish(numpy_to_image(drawn, header, "bgr8"))
+        self._previous_tracks = (result.track_ids, result.features.keypoints_px)
+
+    def _publish_odometry(self, header: Header, result: FrameResult, stamp_s: float) -> None:
+        odom_frame = self.get_parameter("odom_frame").value
+        T_odom_base = cam_to_body(result.T_world_cam)
+        T_step = cam_to_body(result.T_prev_cam)
+        step_covariance = rotate_covariance(result.covariance, R_BODY_CAM)
+        self._pose_covariance += rotate_covariance(step_covariance, T_odom_base[:3, :3])
+        dt = stamp_s - self._last_stamp_s if self._last_stamp_s is not None else 0.0
+
+        odometry = Odometry(header=copy_header(header, odom_frame),
+                            child_frame_id=self.get_parameter("base_frame").value or header.frame_id)
+        odometry.pose.pose = pose_from_matrix(T_odom_base)
+        odometry.pose.covariance = self._pose_covariance.reshape(-1).tolist()
+        if dt > 0.0:
+            # Twist in the child frame: the step's translation and rotation over its duration.
+            linear, angular = T_step[:3, 3] / dt, rotation_vector(T_step[:3, :3]) / dt
+            twist = odometry.twist.twist
+            twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in linear)
+            twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in angular)
+            odometry.twist.covariance = (step_covariance / dt**2).reshape(-1).tolist()
+        else:
+            # First frame after start or reset: no step yet, so the (zero) twist is not to be trusted.
+            odometry.twist.covariance = (np.eye(6) * _UNKNOWN_TWIST_VARIANCE).reshape(-1).tolist()
+        self._odometry_pub.publish(odometry)
+
+        self._path.append(PoseStamped(header=odometry.header, pose=odometry.pose.pose))
+        while len(self._path) > self.get_parameter("path_length").value:
+            self._path.popleft()
+        self._path_pub.publish(Path(header=odometry.header, poses=list(self._path)))
+
+    def _publish_diagnostics(self) -> None:
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [self._stats.status(f"{self.get_fully_qualified_name()}: visual odometry", self._frontend.name,
+                                           self._pairer.unpaired)]
+        self._diagnostics_pub.publish(array)
+
+    # --- reset ------------------------------------------------------------------------------------------
+    def _reset_outputs(self) -> None:
+        self._pose_covariance = np.zeros((6, 6))
+        self._path: deque[PoseStamped] = deque()
+        self._previous_tracks: tuple[np.ndarray, np.ndarray] = (np.zeros(0, np.int32), np.zeros((0, 2)))
+        self._last_stamp_s: float | None = None
+        self._frame_index = 0
+
+    def _reset_locked(self) -> None:
+        """Forget the trajectory (the next frame is the new origin); the trajectory file starts over."""
+        if self._vo is not None:
+            self._vo.reset()
+        self._reset_outputs()
+        if self._trajectory is not None:
+            self._trajectory.close()
+            self._trajectory = TrajectoryWriter(self._trajectory_path)
+        self._stats.resets += 1
+
+    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._vo_lock:
+            self._reset_locked()
+        self._pairer.clear()
+        response.success, response.message = True, "odometry reset: the next frame is the new origin"
+        self.get_logger().info(response.message)
+        return response
+
+    def close(self) -> None:
+        """Stop the worker (after its current frame) and close the trajectory file."""
+        with self._wakeup:
+            self._stopping = True
+            self._wakeup.notify()
+        self._worker.join(timeout=10.0)
+        if self._trajectory is not None:
+            self._trajectory.close()
+
+
+def _parse_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="vo_node", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="YOLOPoint visual odometry node (name yolopoint_vo). Subscribes image, camera_info "
+                    "(+ right/image, right/camera_info in stereo); publishes ~/keypoints, ~/detections, "
+                    "~/odometry, ~/path, ~/debug_image, ~/class_names, /diagnostics; service ~/reset.",
+        epilog="usage with ROS arguments:\n  vo_node --ros-args --params-file config/vo.yaml "
+               "-r image:=/cam/left/image_raw ...\n\nparameters:\n" + help_text())
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        _parse_args(rclpy.utilities.remove_ros_args(["vo_node", *argv])[1:])
+    except SystemExit as exc:  # --help, or an unknown argument
+        return int(exc.code or 0)
+    rclpy.init(args=["vo_node", *argv])
+    node = None
+    try:
+        node = VoNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (YolopointError, ParameterException) as exc:
+        hint = " (floating-point parameters need a decimal point, e.g. 5.0)" if isinstance(
+            exc, InvalidParameterTypeException) else ""
+        print(f"vo_node: {exc}{hint}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

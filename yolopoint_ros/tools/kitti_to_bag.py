@@ -1,0 +1,199 @@
+"""kitti_to_bag: converts a KITTI odometry sequence folder into a rosbag2 (MCAP or sqlite3, kitti2bag topics).
+
+Stamps (header and bag time) are times.txt seconds plus --epoch-offset (default 0: KITTI odometry times
+start at 0). The bag is written next to OUT under a temporary name and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.data.bag import (
+    GROUND_TRUTH_TOPIC,
+    KITTI_CAMERA_FRAMES,
+    STORAGES,
+    BagWriter,
+    camera_info_msg,
+    camera_info_topic,
+    image_msg,
+    image_topic,
+    odometry_msg,
+)
+from yolopoint_ros.data.kitti import IMAGE_FOLDERS, KittiSequence
+from yolopoint_ros.data.poses import read_poses
+from yolopoint_ros.errors import BagError, DatasetError
+
+CAMERA_SETS = {"gray": (0, 1), "color": (2, 3), "both": (0, 1, 2, 3)}
+
+
+def parse_frames(text: str) -> slice:
+    """'A:B' (or 'A:', ':B', 'A:B:STEP') -> slice over the sequence's frames, as in Python."""
+    parts = text.split(":")
+    if len(parts) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"--frames {text!r}: expected A:B (e.g. 0:100) or A:B:STEP")
+    try:
+        start, stop, *step = (int(p) if p.strip() else None for p in parts)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--frames {text!r}: A, B and STEP must be integers") from exc
+    if step and step[0] is not None and step[0] <= 0:
+        raise argparse.ArgumentTypeError(f"--frames {text!r}: STEP must be positive")
+    return slice(start, stop, step[0] if step else None)
+
+
+def selected_cameras(sequence: KittiSequence, which: str) -> list[int]:
+    """Camera indices to write; DatasetError naming the missing folder or calib line."""
+    cameras = []
+    for cam in CAMERA_SETS[which]:
+        folder = sequence.path / IMAGE_FOLDERS[cam]
+        key = f"P{cam}"
+        if not folder.is_dir():
+            # a mono sequence is fine in gray mode; a colour request needs at least image_2
+            if cam in (1, 3):
+                continue
+            raise DatasetError(f"{folder}: folder missing; --cameras {which} needs {IMAGE_FOLDERS[cam]}/")
+        if key not in sequence.calib:
+            raise DatasetError(f"{sequence.path / 'calib.txt'}: no '{key}:' line for {IMAGE_FOLDERS[cam]}/")
+        cameras.append(cam)
+    return cameras
+
+
+def ground_truth(sequence: KittiSequence, poses_path: Path | None) -> np.ndarray | None:
+    """N×4×4 T_world_cam of the selected frames, from --poses or the sequence's poses/XX.txt."""
+    if poses_path is None:
+        return sequence.poses
+    poses = read_poses(poses_path)
+    numbers = [sequence.frame_number(i) for i in range(len(sequence))]
+    if len(poses) <= max(numbers):
+        raise DatasetError(
+            f"{poses_path}: {len(poses)} poses, but frame {max(numbers)} is selected; it needs one per image"
+        )
+    return poses[numbers]
+
+
+class Progress:
+    """A one-line progress bar on stderr, redrawn at most 4 times a second."""
+
+    def __init__(self, total: int, label: str):
+        self.total, self.label, self._drawn_at = total, label, 0.0
+
+    def update(self, done: int) -> None:
+        now = time.monotonic()
+        if done < self.total and now - self._drawn_at < 0.25:
+            return
+        self._drawn_at = now
+        filled = int(30 * done / self.total)
+        end = "\n" if done == self.total else ""
+        sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (30 - filled)}] {done}/{self.total}{end}")
+        sys.stderr.flush()
+
+
+def convert(
+    sequence: KittiSequence,
+    out: Path,
+    cameras: list[int],
+    poses: np.ndarray | None,
+    storage: str,
+    epoch_offset_s: float,
+    force: bool,
+) -> dict[str, int]:
+    """Write the bag atomically; returns messages written per topic."""
+    progress = Progress(len(sequence), f"kitti_to_bag {sequence.name}")
+    with atomic_path(out) as tmp:
+        with BagWriter(tmp, storage) as writer:
+            for i in range(len(sequence)):
+                stamp_ns = round((float(sequence.times[i]) + epoch_offset_s) * 1e9)
+                for cam in cameras:
+                    frame_id = KITTI_CAMERA_FRAMES[cam]
+                    image = sequence.image(i, cam)
+                    height, width = image.shape[:2]
+                    writer.write(image_topic(cam), stamp_ns, image_msg(image, stamp_ns, frame_id))
+                    info = camera_info_msg(sequence.calib[f"P{cam}"], width, height, stamp_ns, frame_id)
+                    writer.write(camera_info_topic(cam), stamp_ns, info)
+                if poses is not None:
+                    writer.write(GROUND_TRUTH_TOPIC, stamp_ns, odometry_msg(poses[i], stamp_ns))
+                progress.update(i + 1)
+        # The new bag is complete here; only now does the old one go (a rename cannot replace a full folder).
+        if force and (out.exists() or out.is_symlink()):
+            _remove(out)
+    return dict(writer.counts)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kitti_to_bag",
+        description="Convert a KITTI odometry sequence (sequences/XX) into a rosbag2 with kitti2bag topics.",
+    )
+    parser.add_argument("seq_dir", type=Path, help="KITTI sequence folder, e.g. dataset/sequences/00")
+    parser.add_argument("out", type=Path, help="bag folder to create")
+    parser.add_argument(
+        "--poses", type=Path, help="KITTI poses file (default: <root>/poses/XX.txt when it exists)"
+    )
+    parser.add_argument(
+        "--cameras", choices=sorted(CAMERA_SETS), default="gray", help="cameras (default: gray)"
+    )
+    parser.add_argument("--storage", choices=STORAGES, default="mcap", help="rosbag2 storage (default: mcap)")
+    parser.add_argument(
+        "--frames", type=parse_frames, metavar="A:B", help="only frames A..B-1 (Python slice)"
+    )
+    parser.add_argument(
+        "--epoch-offset", type=float, default=0.0, metavar="S", help="seconds added to every times.txt stamp"
+    )
+    parser.add_argument("--force", action="store_true", help="replace OUT if it exists")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    out: Path = args.out
+    if (out.exists() or out.is_symlink()) and not args.force:
+        print(
+            f"kitti_to_bag: {out} exists; pass --force to replace it, or choose another OUT", file=sys.stderr
+        )
+        return 1
+    if not np.isfinite(args.epoch_offset) or args.epoch_offset < 0:
+        print(f"kitti_to_bag: --epoch-offset {args.epoch_offset}: must be finite and >= 0", file=sys.stderr)
+        return 2
+    try:
+        sequence = KittiSequence(args.seq_dir, frames=args.frames)
+        if out.resolve().is_relative_to(sequence.path.resolve()):
+            raise DatasetError(
+                f"{out}: is inside the sequence folder {sequence.path}; write the bag elsewhere"
+            )
+        cameras = selected_cameras(sequence, args.cameras)
+        poses = ground_truth(sequence, args.poses)
+        started = time.monotonic()
+        counts = convert(sequence, out, cameras, poses, args.storage, args.epoch_offset, args.force)
+    except (DatasetError, BagError) as exc:
+        print(f"kitti_to_bag: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\nkitti_to_bag: interrupted; {out} was not written", file=sys.stderr)
+        return 130
+    size_mb = sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) / 2**20
+    print(
+        f"kitti_to_bag: wrote {out} ({args.storage}, {len(sequence)} frames, {size_mb:.1f} MiB, "
+        f"{time.monotonic() - started:.1f} s)"
+    )
+    if poses is None:
+        print("kitti_to_bag: no ground truth (no poses file); pass --poses to add it")
+    for topic, count in counts.items():
+        print(f"  {topic}: {count}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
