@@ -8,6 +8,16 @@ PACKAGE = "yolopoint_ros"
 
 # Console scripts are added here as each tool really works (no placeholders).
 CONSOLE_SCRIPTS = [
+    "vo_node = yolopoint_ros.ros.vo_node:main",
+    "bag_player = yolopoint_ros.ros.bag_player:main",
+    "kitti_to_bag = yolopoint_ros.tools.kitti_to_bag:main",
+    "kitti_synth = yolopoint_ros.tools.kitti_synth:main",
+    "vo_offline = yolopoint_ros.tools.vo_offline:main",
+    "kitti_eval = yolopoint_ros.tools.kitti_eval:main",
+    "hpatches_eval = yolopoint_ros.tools.hpatches_eval:main",
+    "yolopoint_weights = yolopoint_ros.tools.yolopoint_weights:main",
+    "yolopoint_train = yolopoint_ros.tools.yolopoint_train:main",
+    "yolopoint_demo = yolopoint_ros.tools.demo:main",
 ]
 
 setup(
@@ -25,13 +35,17 @@ setup(
     ],
     install_requires=[
         "torch>=2.1",
-        "numpy>=1.24",
+        "numpy>=2.0",
         "opencv-python-headless>=4.8",
         "rosbags>=0.10",
+        "mcap>=1.1",
+        "matplotlib>=3.8",
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=8", "pytest-timeout", "ruff", "hypothesis", "mcap"],
+        # evo: an independent ATE/RPE implementation to cross-check ours; colcon: the package builds as ROS expects.
+        "test": ["pytest>=8", "pytest-timeout", "ruff", "hypothesis", "pyyaml", "evo",
+                 "colcon-core", "colcon-ros", "colcon-python-setup-py"],
     },
     zip_safe=False,
     entry_points={"console_scripts": CONSOLE_SCRIPTS},

@@ -1,0 +1,109 @@
+"""`yolopoint_demo`: the main job end to end on the embedded synthetic world (what `make demo` runs).
+
+kitti_synth -> kitti_to_bag -> bag_player and vo_node as separate processes over DDS on loopback with sim
+time -> the node's trajectory file -> kitti_eval. `--offline` runs vo_offline instead of the ROS part.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def _run(argv: list[str]) -> None:
+    print("$ " + " ".join(argv), flush=True)
+    subprocess.run(argv, check=True)
+
+
+def _tool(name: str) -> list[str]:
+    return [sys.executable, "-m", f"yolopoint_ros.tools.{name}"]
+
+
+def _ros_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # DDS stays on loopback
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+    return env
+
+
+def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str) -> Path:
+    bag = out / "bag"
+    _run([*_tool("kitti_to_bag"), str(seq_dir), str(bag), "--cameras", "gray", "--force"])
+    trajectory = out / "trajectory_live.txt"
+    env = _ros_env()
+    print(f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST", flush=True)
+    node_cmd = [
+        sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args",
+        "-p", "use_sim_time:=true", "-p", "mode:=stereo", "-p", f"frontend:={frontend}",
+        "-p", f"trajectory_file:={trajectory}",
+        "-r", "image:=/kitti/camera_gray_left/image_raw",
+        "-r", "camera_info:=/kitti/camera_gray_left/camera_info",
+        "-r", "right/image:=/kitti/camera_gray_right/image_raw",
+        "-r", "right/camera_info:=/kitti/camera_gray_right/camera_info",
+    ]
+    print("$ " + " ".join(node_cmd), flush=True)
+    node = subprocess.Popen(node_cmd, env=env)
+    try:
+        player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
+                      "--wait-for-subscribers", "4"]
+        print("$ " + " ".join(player_cmd), flush=True)
+        subprocess.run(player_cmd, env=env, check=True, timeout=600)
+        _wait_for_lines(trajectory, frames, timeout_s=30.0)
+    finally:
+        node.send_signal(signal.SIGINT)
+        try:
+            node.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            node.kill()
+    return trajectory
+
+
+def _wait_for_lines(path: Path, count: int, timeout_s: float) -> None:
+    """The node processes the last frames after the player exits; wait until they are written."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.is_file() and len(path.read_text().splitlines()) >= count:
+            return
+        time.sleep(0.5)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="yolopoint_demo", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--scenario", default="urban", choices=("urban", "highway", "alongside"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rate", type=float, default=1.0, help="bag playback rate (live mode)")
+    parser.add_argument("--frontend", default="orb", help="frontend of the VO (orb until weights are bundled)")
+    parser.add_argument("--offline", action="store_true", help="run vo_offline instead of bag_player + vo_node")
+    args = parser.parse_args(argv)
+
+    out = Path(args.out).resolve()
+    world = out / "kitti"
+    seq_dir = world / "sequences" / "00"
+    _run([*_tool("kitti_synth"), str(world), "--sequence", "00", "--frames", str(args.frames),
+          "--seed", str(args.seed), "--scenario", args.scenario])
+    if args.offline:
+        trajectory = out / "trajectory_offline.txt"
+        _run([*_tool("vo_offline"), str(seq_dir), "--output", str(trajectory), "--frontend", args.frontend,
+              "--timings", str(out / "timings.csv")])
+    else:
+        trajectory = _live(seq_dir, out, args.frames, args.rate, args.frontend)
+    plot = out / "trajectory.png"
+    _run([*_tool("kitti_eval"), "--gt", str(world / "poses" / "00.txt"), "--est", str(trajectory),
+          "--plot", str(plot)])
+    print(json.dumps({"trajectory": str(trajectory), "plot": str(plot)}))
+    print(f"plot: {plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

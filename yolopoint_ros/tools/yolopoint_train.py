@@ -1,0 +1,180 @@
+"""`yolopoint_train`: train YOLOPoint as the paper does: `shapes` (MagicPoint), `export` (homographic
+adaptation) and `joint` (keypoints, descriptors and objects on image pairs).
+
+  yolopoint_train shapes runs/magicpoint --steps 20000
+  yolopoint_train export runs/magicpoint/best.pth.tar IMAGES_DIR runs/points
+  yolopoint_train joint runs/joint --images IMAGES_DIR --points runs/points --labels LABELS_DIR
+  yolopoint_train joint runs/kitti --kitti data/sequences/00 --points runs/points --init YOLOPointN.pth.tar \\
+      --freeze-backbone 20 --lr 1e-4
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import torch
+
+from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.errors import CheckpointError, ConfigError, YolopointError
+from yolopoint_ros.model import VARIANTS, YOLOPoint, build_model, load_checkpoint
+from yolopoint_ros.train.datasets import FolderSource, KittiSource, PairDataset
+from yolopoint_ros.train.export import ExportConfig, export_folder
+from yolopoint_ros.train.losses import DescriptorLossConfig
+from yolopoint_ros.train.shapes import ShapesDataset
+from yolopoint_ros.train.trainer import JointTask, ShapesTask, TrainConfig, Trainer, resolve_device
+
+DETECT_PREFIX = "model.Detect."
+
+
+def image_size(text: str) -> tuple[int, int]:
+    """'HxW' with both sides positive multiples of 32."""
+    try:
+        height, width = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--img-size {text!r}: write HxW, e.g. 256x320") from None
+    if height <= 0 or width <= 0 or height % 32 or width % 32:
+        raise argparse.ArgumentTypeError(f"--img-size {text}: both sides must be positive multiples of 32")
+    return height, width
+
+
+def _common(parser: argparse.ArgumentParser, lr_help: str) -> None:
+    parser.add_argument("out", type=Path, help="run folder (checkpoints, log.csv, loss_curves.png)")
+    parser.add_argument("--variant", choices=list(VARIANTS), default="n", help="network size (default n)")
+    parser.add_argument("--img-size", type=image_size, default=(256, 320), help="HxW, multiples of 32 (256x320)")
+    parser.add_argument("--batch", type=int, default=8, help="images per step (default 8)")
+    parser.add_argument("--steps", type=int, default=1000, help="total optimisation steps (default 1000)")
+    parser.add_argument("--lr", type=float, help=lr_help)
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N (default auto)")
+    parser.add_argument("--workers", type=int, default=0, help="data loader processes (default 0)")
+    parser.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints (500)")
+    parser.add_argument("--log-every", type=int, default=10, help="steps between progress lines off a terminal")
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pth.tar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="yolopoint_train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    shapes = sub.add_parser("shapes", help="train the keypoint detector on synthetic shapes (MagicPoint)")
+    _common(shapes, "Adam learning rate (default 1e-3)")
+
+    export = sub.add_parser("export", help="homographic adaptation: pseudo ground-truth keypoints per image")
+    export.add_argument("checkpoint", type=Path, help="detector checkpoint, e.g. a shapes run's best.pth.tar")
+    export.add_argument("images", type=Path, help="folder of images")
+    export.add_argument("out", type=Path, help="folder for one <stem>.npz per image (points K×2, scores)")
+    export.add_argument("--num-homographies", type=int, default=100, help="warps per image, identity included")
+    export.add_argument("--threshold", type=float, default=0.015, help="heatmap detection threshold (0.015)")
+    export.add_argument("--nms", type=int, default=4, help="NMS radius in pixels (4)")
+    export.add_argument("--batch", type=int, default=16, help="warped images per network pass (16)")
+    export.add_argument("--seed", type=int, default=0)
+    export.add_argument("--device", default="auto")
+
+    joint = sub.add_parser("joint", help="keypoints + descriptors + objects on homography pairs")
+    _common(joint, "Adam learning rate (default 1e-3, or 1e-4 with --init)")
+    source = joint.add_mutually_exclusive_group(required=True)
+    source.add_argument("--images", type=Path, help="folder of training images")
+    source.add_argument("--kitti", type=Path, help="a KITTI-layout sequence folder with labels/ (kitti_synth)")
+    joint.add_argument("--points", type=Path, required=True, help="keypoint labels written by `export`")
+    joint.add_argument("--labels", type=Path, help="YOLO label folder (<stem>.txt: class cx cy w h, normalised)")
+    joint.add_argument("--names", help=f"comma-separated class names (default the KITTI {len(KITTI_CLASSES)})")
+    joint.add_argument("--init", type=Path, help="start from this checkpoint; its Detect layer is replaced when "
+                                                 "the class count differs")
+    joint.add_argument("--freeze-backbone", type=int, default=0, metavar="EPOCHS",
+                       help="train only the Detect layer for this many epochs, then everything (default 0)")
+    joint.add_argument("--w-desc", type=float, default=1.0, help="descriptor loss weight (1.0)")
+    joint.add_argument("--w-obj", type=float, default=1.0, help="object loss weight (1.0)")
+    joint.add_argument("--mosaic", type=float, default=0.5, help="probability of a 4-image mosaic (0.5)")
+    joint.add_argument("--positive-margin", type=float, default=1.0, help="m_p of the descriptor hinge (1.0)")
+    joint.add_argument("--negative-margin", type=float, default=0.2, help="m_n of the descriptor hinge (0.2)")
+    return parser
+
+
+def init_model(path: Path, names: list[str]) -> YOLOPoint:
+    """A checkpoint's network with a fresh Detect layer when its class count differs from `names`."""
+    loaded, info = load_checkpoint(path)
+    if info.num_classes == len(names):
+        return loaded
+    model = build_model(info.variant, len(names))
+    kept = {k: v for k, v in loaded.state_dict().items() if not k.startswith(DETECT_PREFIX)}
+    missing, unexpected = model.load_state_dict(kept, strict=False)
+    if unexpected or any(not k.startswith(DETECT_PREFIX) for k in missing):
+        raise CheckpointError(f"{path}: only the Detect layer may differ, but {missing + unexpected} do")
+    print(f"yolopoint_train: {path.name}: Detect layer replaced ({info.num_classes} -> {len(names)} classes)",
+          file=sys.stderr)
+    return model
+
+
+def _train_config(args: argparse.Namespace, lr: float, freeze_steps: int = 0) -> TrainConfig:
+    return TrainConfig(out_dir=args.out, steps=args.steps, batch=args.batch, lr=lr, seed=args.seed,
+                       device=args.device, checkpoint_every=args.checkpoint_every, workers=args.workers,
+                       freeze_steps=freeze_steps, log_every=args.log_every,
+                       args={k: str(v) for k, v in vars(args).items()})
+
+
+def run_shapes(args: argparse.Namespace) -> Trainer:
+    names = list(KITTI_CLASSES)
+    dataset = ShapesDataset(*args.img_size, seed=args.seed)
+    task = ShapesTask()
+    return Trainer(build_model(args.variant, len(names)), names, task, task.loss_names, dataset,
+                   _train_config(args, args.lr or 1e-3))
+
+
+def run_joint(args: argparse.Namespace) -> Trainer:
+    names = [n.strip() for n in args.names.split(",")] if args.names else list(KITTI_CLASSES)
+    if args.kitti is not None:
+        if args.names and names != list(KITTI_CLASSES):
+            raise ConfigError("--names: a --kitti sequence is labelled with the KITTI classes; leave --names out")
+        source = KittiSource(args.kitti, args.points)
+    else:
+        source = FolderSource(args.images, args.points, args.labels, len(names))
+    if not 0.0 <= args.mosaic <= 1.0:
+        raise ConfigError(f"--mosaic {args.mosaic}: a probability in [0, 1]")
+    dataset = PairDataset(source, args.img_size, seed=args.seed, mosaic_prob=args.mosaic)
+    model = init_model(args.init, names) if args.init else build_model(args.variant, len(names))
+    task = JointTask(args.w_desc, args.w_obj, DescriptorLossConfig(positive_margin=args.positive_margin,
+                                                                   negative_margin=args.negative_margin))
+    steps_per_epoch = math.ceil(len(source) / args.batch)
+    lr = args.lr or (1e-4 if args.init else 1e-3)
+    return Trainer(model, names, task, task.loss_names, dataset,
+                   _train_config(args, lr, args.freeze_backbone * steps_per_epoch))
+
+
+def run_export(args: argparse.Namespace) -> int:
+    device = resolve_device(args.device)
+    model, _ = load_checkpoint(args.checkpoint, device)
+    config = ExportConfig(num_homographies=args.num_homographies, detection_threshold=args.threshold,
+                          nms_radius=args.nms, batch=args.batch)
+
+    def report(i: int, n: int, path: Path, keypoints: int) -> None:
+        print(f"[{i + 1}/{n}] {path.name}: {keypoints} keypoints", file=sys.stderr)
+
+    return export_folder(model, args.images, args.out, config, seed=args.seed, device=device, on_image=report)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    torch.manual_seed(args.seed)  # before the model is built: the initial weights follow --seed
+    try:
+        if args.command == "export":
+            count = run_export(args)
+            print(f"yolopoint_train: pseudo ground truth of {count} images in {args.out}")
+            return 0
+        trainer = run_shapes(args) if args.command == "shapes" else run_joint(args)
+        if args.resume:
+            trainer.resume()
+        last = trainer.run()
+        print(f"yolopoint_train: step {trainer.step}, loss {last.get('total', float('nan')):.4f}; "
+              f"checkpoints in {args.out}")
+    except YolopointError as exc:
+        print(f"yolopoint_train: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

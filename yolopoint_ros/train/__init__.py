@@ -1,0 +1,1 @@
+"""Training YOLOPoint: synthetic shapes (MagicPoint), homographic adaptation, the joint loss and the loop."""

@@ -1,0 +1,204 @@
+"""The three YOLOPoint training losses: detector BCE, sparse descriptor hinge (DeepFEPE) and the YOLOv5 object loss."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from yolopoint_ros.features.postprocess import CELL, sample_descriptors
+from yolopoint_ros.train.homographies import warp_points
+
+# --------------------------------------------------------------------------------------------- detector
+
+
+def detector_loss(semi: torch.Tensor, keypoint_map: torch.Tensor,
+                  valid_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean BCE between the B×H×W keypoint heatmap (softmax over 65, dustbin dropped, depth-to-space) and {0,1} labels.
+
+    Pixels where `valid_mask` is 0 (outside a warped image) do not count.
+    """
+    log_p = F.pixel_shuffle(F.log_softmax(semi.float(), dim=1)[:, :-1], CELL).squeeze(1).clamp(min=-100.0)
+    # log(1 - p) from log p without cancelling when p is close to 1.
+    log_not_p = torch.log1p(-log_p.exp().clamp(max=1 - 1e-7))
+    bce = -(keypoint_map * log_p + (1 - keypoint_map) * log_not_p)
+    if valid_mask is None:
+        return bce.mean()
+    return (bce * valid_mask).sum() / valid_mask.sum().clamp(min=1.0)
+
+
+# ------------------------------------------------------------------------------------------- descriptor
+
+
+@dataclass(frozen=True)
+class DescriptorLossConfig:
+    """Sparse hinge loss settings. m_p and m_n are SuperPoint's margins (1 and 0.2) on dot products of unit vectors.
+
+    A pair is non-matching when its points lie at least `min_distance_px` apart (Chebyshev) in the warped image.
+    """
+
+    num_matches: int = 256
+    num_non_matches: int = 256
+    positive_margin: float = 1.0
+    negative_margin: float = 0.2
+    min_distance_px: float = 16.0
+
+
+DEFAULT_DESCRIPTOR_LOSS = DescriptorLossConfig()
+
+
+def descriptor_loss(desc: torch.Tensor, warped_desc: torch.Tensor, H: torch.Tensor,
+                    warped_valid_mask: torch.Tensor | None = None,
+                    config: DescriptorLossConfig = DEFAULT_DESCRIPTOR_LOSS,
+                    generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(L_corr, L_ncorr) over a batch of dense maps B×D×h×w related by H (B×3×3, warped pixel = H · pixel).
+
+    L_corr = mean max(0, m_p − dᵀd') over points sampled uniformly in the first image whose warp lands on a
+    valid pixel; L_ncorr = mean max(0, dᵀd'_other − m_n) over random pairs of those points lying far apart.
+    """
+    batch, _, h, w = desc.shape
+    height, width = h * CELL, w * CELL
+    corr, ncorr = [], []
+    for b in range(batch):
+        uniform = torch.rand(config.num_matches, 2, device=desc.device, generator=generator)
+        points = uniform * desc.new_tensor([width - 1, height - 1])
+        warped = warp_points(points, H[b].to(points))
+        pixel = warped.round().long()
+        ok = (pixel[:, 0] >= 0) & (pixel[:, 0] < width) & (pixel[:, 1] >= 0) & (pixel[:, 1] < height)
+        if warped_valid_mask is not None:
+            u, v = pixel[:, 0].clamp(0, width - 1), pixel[:, 1].clamp(0, height - 1)
+            ok &= warped_valid_mask[b][v, u] > 0
+        if ok.sum() < 2:
+            continue
+        points, warped = points[ok], warped[ok]
+        d = sample_descriptors(points, desc[b])
+        d_warped = sample_descriptors(warped, warped_desc[b])
+        corr.append(F.relu(config.positive_margin - (d * d_warped).sum(1)))
+        i = torch.randint(len(points), (config.num_non_matches,), device=desc.device, generator=generator)
+        j = torch.randint(len(points), (config.num_non_matches,), device=desc.device, generator=generator)
+        far = (warped[i] - warped[j]).abs().amax(dim=1) >= config.min_distance_px
+        ncorr.append(F.relu((d[i[far]] * d_warped[j[far]]).sum(1) - config.negative_margin))
+    zero = desc.sum() * 0.0  # keeps the graph when a batch has no usable point
+    l_corr = torch.cat(corr).mean() if corr and sum(len(c) for c in corr) else zero
+    l_ncorr = torch.cat(ncorr).mean() if ncorr and sum(len(c) for c in ncorr) else zero
+    return l_corr, l_ncorr
+
+
+# ----------------------------------------------------------------------------------------------- objects
+
+ANCHOR_RATIO_LIMIT = 4.0  # YOLOv5 anchor_t: a target matches anchors whose w and h ratios are all below it
+OBJECTNESS_BALANCE = (4.0, 1.0, 0.4)  # per level P3, P4, P5
+NEIGHBOUR_OFFSETS = ((0, 0), (1, 0), (0, 1), (-1, 0), (0, -1))  # centre, left, up, right, down (subtracted × 0.5)
+
+
+@dataclass(frozen=True)
+class LevelTargets:
+    """The prediction cells assigned to targets at one level; box = (x − gi, y − gj, w, h) in grid units."""
+
+    image: torch.Tensor
+    anchor: torch.Tensor
+    gj: torch.Tensor
+    gi: torch.Tensor
+    box: torch.Tensor
+    anchor_wh: torch.Tensor
+    class_id: torch.Tensor
+
+
+def build_targets(targets: torch.Tensor, anchors: torch.Tensor, strides: torch.Tensor,
+                  grid_shapes: list[tuple[int, int]]) -> list[LevelTargets]:
+    """YOLOv5 assignment. targets: T×6 (image, class_id, cx, cy, w, h) in pixels; anchors L×A×2 in grid units.
+
+    A target goes to every anchor whose width and height ratios stay below ANCHOR_RATIO_LIMIT, in its own cell
+    and in the two neighbouring cells nearest its centre (so up to three cells per anchor).
+    """
+    num_anchors = anchors.shape[1]
+    offsets = targets.new_tensor(NEIGHBOUR_OFFSETS) * 0.5
+    levels = []
+    for level, (ny, nx) in enumerate(grid_shapes):
+        scaled = targets.clone()
+        scaled[:, 2:6] /= strides[level]
+        anchor_index = torch.arange(num_anchors, device=targets.device).repeat_interleave(len(targets))
+        t = scaled.repeat(num_anchors, 1)
+        ratio = t[:, 4:6] / anchors[level][anchor_index]
+        match = torch.max(ratio, 1 / ratio).amax(dim=1) < ANCHOR_RATIO_LIMIT
+        t, anchor_index = t[match], anchor_index[match]
+        gxy = t[:, 2:4]
+        gxy_inverse = gxy.new_tensor([nx, ny]) - gxy
+        left, up = ((gxy % 1 < 0.5) & (gxy > 1)).T
+        right, down = ((gxy_inverse % 1 < 0.5) & (gxy_inverse > 1)).T
+        chosen = torch.stack((torch.ones_like(left), left, up, right, down))  # 5×T'
+        t = t.repeat(5, 1, 1)[chosen]
+        anchor_index = anchor_index.repeat(5, 1)[chosen]
+        cell_offsets = (torch.zeros_like(gxy)[None] + offsets[:, None])[chosen]
+        gxy = t[:, 2:4]
+        gij = (gxy - cell_offsets).long()
+        gi, gj = gij[:, 0].clamp(0, nx - 1), gij[:, 1].clamp(0, ny - 1)
+        levels.append(LevelTargets(t[:, 0].long(), anchor_index, gj, gi,
+                                   torch.cat((gxy - torch.stack((gi, gj), 1), t[:, 4:6]), 1),
+                                   anchors[level][anchor_index], t[:, 1].long()))
+    return levels
+
+
+def bbox_ciou(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-7) -> torch.Tensor:
+    """Complete IoU of matching rows of two N×4 (cx, cy, w, h) box tables."""
+    a_min, a_max = a[:, :2] - a[:, 2:] / 2, a[:, :2] + a[:, 2:] / 2
+    b_min, b_max = b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2
+    intersection = (torch.minimum(a_max, b_max) - torch.maximum(a_min, b_min)).clamp(min=0).prod(1)
+    union = a[:, 2] * a[:, 3] + b[:, 2] * b[:, 3] - intersection + eps
+    iou = intersection / union
+    enclosing = torch.maximum(a_max, b_max) - torch.minimum(a_min, b_min)
+    diagonal_sq = (enclosing ** 2).sum(1) + eps
+    centre_sq = ((a[:, :2] - b[:, :2]) ** 2).sum(1)
+    v = (4 / math.pi ** 2) * (torch.atan(b[:, 2] / (b[:, 3] + eps)) - torch.atan(a[:, 2] / (a[:, 3] + eps))) ** 2
+    with torch.no_grad():
+        alpha = v / (v - iou + (1 + eps))
+    return iou - (centre_sq / diagonal_sq + v * alpha)
+
+
+@dataclass(frozen=True)
+class ObjectLossGains:
+    """YOLOv5's hyp.scratch gains for 3 levels; cls scales with nc/80 and obj with the image area / 640²."""
+
+    box: float = 0.05
+    obj: float = 1.0
+    cls: float = 0.5
+
+
+DEFAULT_OBJECT_GAINS = ObjectLossGains()
+
+
+def object_loss(raw_maps: list[torch.Tensor], targets: torch.Tensor, anchors: torch.Tensor, strides: torch.Tensor,
+                image_hw: tuple[int, int], gains: ObjectLossGains = DEFAULT_OBJECT_GAINS,
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The YOLOv5 loss of raw Detect maps (L × B×A×ny×nx×(5+nc)) against T×6 pixel targets (see build_targets).
+
+    CIoU box loss, BCE objectness against the detached IoU of each assigned cell (balance 4/1/0.4), BCE
+    classes (one-hot, only when nc > 1). Unlike YOLOv5 the sum is not multiplied by the batch size: the
+    other YOLOPoint losses are means too. Returns (total, {'box', 'obj', 'cls'}).
+    """
+    num_classes = raw_maps[0].shape[-1] - 5
+    assigned = build_targets(targets, anchors, strides, [tuple(m.shape[2:4]) for m in raw_maps])
+    zero = raw_maps[0].sum() * 0.0
+    l_box, l_obj, l_cls = zero, zero, zero
+    for level, (prediction, t) in enumerate(zip(raw_maps, assigned, strict=True)):
+        prediction = prediction.float()
+        objectness_target = torch.zeros_like(prediction[..., 4])
+        if len(t.image):
+            cell = prediction[t.image, t.anchor, t.gj, t.gi]
+            xy = cell[:, :2].sigmoid() * 2 - 0.5
+            wh = (cell[:, 2:4].sigmoid() * 2) ** 2 * t.anchor_wh
+            iou = bbox_ciou(torch.cat((xy, wh), 1), t.box)
+            l_box = l_box + (1.0 - iou).mean()
+            objectness_target[t.image, t.anchor, t.gj, t.gi] = iou.detach().clamp(min=0).to(objectness_target)
+            if num_classes > 1:
+                class_target = torch.zeros_like(cell[:, 5:])
+                class_target[torch.arange(len(t.class_id)), t.class_id] = 1.0
+                l_cls = l_cls + F.binary_cross_entropy_with_logits(cell[:, 5:], class_target)
+        l_obj = l_obj + OBJECTNESS_BALANCE[level] * F.binary_cross_entropy_with_logits(prediction[..., 4],
+                                                                                      objectness_target)
+    area_gain = image_hw[0] * image_hw[1] / 640.0 ** 2
+    parts = {"box": l_box * gains.box, "obj": l_obj * gains.obj * area_gain,
+             "cls": l_cls * gains.cls * num_classes / 80}
+    return parts["box"] + parts["obj"] + parts["cls"], parts
