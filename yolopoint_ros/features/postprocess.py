@@ -6,6 +6,8 @@ boxes follow YOLOv5's non_max_suppression, written without torchvision.
 
 from __future__ import annotations
 
+import cv2
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -18,8 +20,25 @@ def keypoint_heatmap(semi: torch.Tensor) -> torch.Tensor:
     return F.pixel_shuffle(probabilities, CELL).squeeze(1)
 
 
+def square_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """B×H×W float or bool -> the maximum over each (2r+1)×(2r+1) square around a pixel (cut at the border)."""
+    if x.device.type == "cpu":
+        # OpenCV's dilation (separable, SIMD) is ~30× faster than max_pool2d on a 2-core CPU (bench/README.md).
+        kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+        planes = x.contiguous().numpy()
+        if x.dtype == torch.bool:
+            planes = planes.view(np.uint8)
+        dilated = torch.from_numpy(np.stack([cv2.dilate(plane, kernel) for plane in planes]))
+        return dilated.view(torch.bool) if x.dtype == torch.bool else dilated
+    k = 2 * radius + 1  # a square max is a row max of column maxes: 2k, not k², work
+    planes = x.unsqueeze(1).float() if x.dtype == torch.bool else x.unsqueeze(1)
+    rows = F.max_pool2d(planes, kernel_size=(1, k), stride=1, padding=(0, radius))
+    squares = F.max_pool2d(rows, kernel_size=(k, 1), stride=1, padding=(radius, 0)).squeeze(1)
+    return squares > 0 if x.dtype == torch.bool else squares
+
+
 def simple_nms(scores: torch.Tensor, nms_radius: int) -> torch.Tensor:
-    """Greedy non-maximum suppression in (2r+1)×(2r+1) squares, from max-pools so it runs on the GPU.
+    """Greedy non-maximum suppression in (2r+1)×(2r+1) squares, from square maxima so it runs on the GPU.
 
     B×H×W -> the same with suppressed scores set to 0. Unlike LightGlue's two fixed rounds, the rounds
     repeat until nothing changes, which keeps exactly what greedy NMS (take the best, suppress its square,
@@ -28,22 +47,15 @@ def simple_nms(scores: torch.Tensor, nms_radius: int) -> torch.Tensor:
     """
     if nms_radius == 0:
         return scores
-
-    def max_pool(x: torch.Tensor) -> torch.Tensor:  # a square max is a row max of column maxes: 2k, not k², work
-        k = 2 * nms_radius + 1
-        rows = F.max_pool2d(x, kernel_size=(1, k), stride=1, padding=(0, nms_radius))
-        return F.max_pool2d(rows, kernel_size=(k, 1), stride=1, padding=(nms_radius, 0))
-
-    scores = scores.unsqueeze(1)
-    keep = scores == max_pool(scores)
+    keep = scores == square_max(scores, nms_radius)
     while True:
-        suppressed = max_pool(keep.float()) > 0
+        suppressed = square_max(keep, nms_radius)
         free_scores = scores.masked_fill(suppressed, float("-inf"))
-        new_keep = keep | ((free_scores == max_pool(free_scores)) & ~suppressed)
+        new_keep = keep | ((free_scores == square_max(free_scores, nms_radius)) & ~suppressed)
         if torch.equal(new_keep, keep):
             break
         keep = new_keep
-    return torch.where(keep, scores, torch.zeros_like(scores)).squeeze(1)
+    return torch.where(keep, scores, torch.zeros_like(scores))
 
 
 def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshold: float, remove_borders: int,

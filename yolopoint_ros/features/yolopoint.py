@@ -15,6 +15,7 @@ from yolopoint_ros.features.preprocess import ImageTransform, frontend_encoding,
 from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 from yolopoint_ros.model import YOLOPoint, load_checkpoint
 from yolopoint_ros.model.checkpoint import IGNORED_CLASS
+from yolopoint_ros.model.optimize import prepare_network
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
@@ -37,7 +38,8 @@ class YoloPointFrontend:
 
     `class_names` lists one name per Detect class channel as the checkpoint stores them; `DontCare` is
     dropped (its channel never yields a box) and `self.class_names` is the rest, index = class_id.
-    The model is moved to `device`, put in eval mode and, with config.fp16 on CUDA, converted to half.
+    The model is moved to `device`, put in eval mode and, with config.fp16 on CUDA, converted to half;
+    `self.model` is then its inference form for config.backend (model/optimize.py), which is what runs.
     """
 
     name = "yolopoint"
@@ -52,9 +54,10 @@ class YoloPointFrontend:
             )
         self.device = resolve_device(device)
         self.half = self.config.fp16 and self.device.type == "cuda"
-        self.model = model.to(self.device).eval()
+        model = model.to(self.device).eval()
         if self.half:
-            self.model.half()
+            model.half()
+        self.model = prepare_network(model, self.config.backend, self.device)
         kept = [i for i, n in enumerate(class_names) if n != IGNORED_CLASS]
         self.class_names: tuple[str, ...] = tuple(class_names[i] for i in kept)
         # Columns of the decoded predictions that NMS sees: box, objectness, then the kept classes only,

@@ -12,6 +12,9 @@ from dataclasses import dataclass
 from yolopoint_ros.errors import ConfigError
 
 RESIZE_MODES = ("crop", "pad")
+# How the network runs (model/optimize.py). 'auto' = the fastest correct one measured in bench/README.md:
+# onnx on CPU when onnxruntime is installed, else fused (BatchNorm folded into the convolutions).
+BACKENDS = ("auto", "eager", "fused", "channels_last", "onnx")
 
 
 @dataclass(frozen=True)
@@ -32,6 +35,7 @@ class YoloPointConfig:
     max_det: int = 1000  # boxes kept per image
     resize_mode: str = "crop"  # 'crop': official centre crop to multiples of 32; 'pad': pad bottom/right
     fp16: bool = False  # half-precision network on CUDA (ignored on CPU)
+    backend: str = "auto"  # one of BACKENDS; all give the eager network's outputs within test_optimize's tolerance
 
     def __post_init__(self) -> None:
         for name in ("detection_threshold", "conf_thres_box", "iou_thres_box"):
@@ -48,6 +52,8 @@ class YoloPointConfig:
             raise ConfigError(
                 f"YoloPointConfig.resize_mode={self.resize_mode!r} is unknown: use one of {', '.join(RESIZE_MODES)}"
             )
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"YoloPointConfig.backend={self.backend!r} is unknown: use one of {', '.join(BACKENDS)}")
 
     def merged(self, overrides: Mapping[str, object] | None) -> YoloPointConfig:
         """A copy with `overrides` applied; unknown keys are refused with the list of known ones."""

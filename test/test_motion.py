@@ -1,0 +1,123 @@
+"""Motion estimation on synthetic correspondences: stereo triangulation + PnP, mono essential, covariance."""
+
+import cv2
+import numpy as np
+import pytest
+
+from yolopoint_ros.vo.camera import Camera
+from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.motion import (
+    estimate_essential,
+    estimate_pnp,
+    invert_transform,
+    step_covariance,
+    transform_from_rvec,
+)
+from yolopoint_ros.vo.stereo import stereo_candidates, triangulate_rectified
+
+CAMERA = Camera(fx=718.856, fy=718.856, cx=607.1928, cy=185.2157, width=1241, height=376, baseline_m=0.537)
+
+
+def known_step() -> np.ndarray:
+    """T_prev_cam: 1 m forward, a little sideways and up, 2° yaw and a slight pitch."""
+    return transform_from_rvec(np.array([0.005, np.deg2rad(2.0), 0.0]), np.array([0.08, -0.02, 1.0]))
+
+
+def visible_points(rng: np.random.Generator, count: int, T_prev_cam: np.ndarray) -> np.ndarray:
+    """Points in the previous camera frame that project inside the image in both frames."""
+    points = np.column_stack([rng.uniform(-15, 15, 4 * count), rng.uniform(-3, 2, 4 * count),
+                              rng.uniform(4, 50, 4 * count)])
+    points_cur = transform_points(invert_transform(T_prev_cam), points)
+    uv_prev, uv_cur = CAMERA.project(points), CAMERA.project(points_cur)
+    inside = ((uv_prev >= 0) & (uv_prev < [CAMERA.width, CAMERA.height])).all(1) & \
+             ((uv_cur >= 0) & (uv_cur < [CAMERA.width, CAMERA.height])).all(1) & (points_cur[:, 2] > 1)
+    return points[inside][:count]
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def pose_errors(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """(translation m, rotation deg) of T_true⁻¹ T_est."""
+    delta = invert_transform(T_true) @ T_est
+    angle = np.rad2deg(np.linalg.norm(cv2.Rodrigues(delta[:3, :3])[0]))
+    return float(np.linalg.norm(delta[:3, 3])), float(angle)
+
+
+def test_triangulation_recovers_depth_of_exact_stereo_projections():
+    rng = np.random.default_rng(0)
+    points = visible_points(rng, 200, np.eye(4))
+    left = CAMERA.project(points)
+    right = CAMERA.project(points - [CAMERA.baseline_m, 0, 0])
+    points_cam = triangulate_rectified(CAMERA, left, left[:, 0] - right[:, 0])
+    np.testing.assert_allclose(points_cam, points, rtol=1e-9, atol=1e-9)
+
+
+def test_stereo_candidates_enforce_rows_and_disparity_range():
+    config = VOConfig(epipolar_tolerance_px=1.0, min_disparity_px=2.0, max_disparity_px=50.0)
+    left = np.array([[100.0, 50.0]])
+    right = np.array([[90.0, 50.9], [90.0, 51.2], [99.0, 50.0], [40.0, 50.0], [50.0, 50.0], [101.0, 50.0]])
+    index_left, index_right = stereo_candidates(left, right, config)
+    assert index_left.tolist() == [0, 0] and sorted(index_right.tolist()) == [0, 4]
+
+
+def test_pnp_recovers_known_motion_despite_outliers_and_pixel_noise():
+    rng = np.random.default_rng(1)
+    T_true = known_step()
+    points = visible_points(rng, 400, T_true)
+    noise = 0.1
+    left = CAMERA.project(points) + rng.normal(0, noise, (len(points), 2))
+    right = CAMERA.project(points - [CAMERA.baseline_m, 0, 0]) + rng.normal(0, noise, (len(points), 2))
+    points_prev = triangulate_rectified(CAMERA, left, left[:, 0] - right[:, 0])
+    current = CAMERA.project(transform_points(invert_transform(T_true), points))
+    current += rng.normal(0, noise, current.shape)
+    outliers = rng.choice(len(points), 100, replace=False)  # 25 % wrong matches
+    current[outliers] = rng.uniform([0, 0], [CAMERA.width, CAMERA.height], (100, 2))
+
+    estimate = estimate_pnp(points_prev, current, CAMERA, VOConfig())
+
+    assert estimate is not None
+    translation_error, rotation_error = pose_errors(estimate.T_prev_cam, T_true)
+    # measured: 0.8 mm, 0.001 deg, 300 inliers, no outlier among them
+    assert translation_error < 0.01
+    assert rotation_error < 0.1
+    assert np.isin(outliers, estimate.inliers).sum() <= 5
+    assert estimate.num_inliers >= 280
+
+
+def test_pnp_gives_none_for_too_few_points():
+    assert estimate_pnp(np.ones((4, 3)), np.ones((4, 2)), CAMERA, VOConfig()) is None
+
+
+@pytest.mark.parametrize("method", ["ransac", "usac"])
+def test_essential_recovers_rotation_and_direction_of_travel(method):
+    rng = np.random.default_rng(2)
+    T_true = known_step()
+    points = visible_points(rng, 400, T_true)
+    previous = CAMERA.project(points) + rng.normal(0, 0.2, (len(points), 2))
+    current = CAMERA.project(transform_points(invert_transform(T_true), points)) + rng.normal(0, 0.2, (len(points), 2))
+    current[:80] = rng.uniform([0, 0], [CAMERA.width, CAMERA.height], (80, 2))
+
+    estimate = estimate_essential(previous, current, CAMERA, VOConfig(mode="mono", essential_method=method))
+
+    assert estimate is not None
+    _, rotation_error = pose_errors(np.block([[estimate.T_prev_cam[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]),
+                                    np.block([[T_true[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]))
+    direction = estimate.T_prev_cam[:3, 3]
+    true_direction = T_true[:3, 3] / np.linalg.norm(T_true[:3, 3])
+    direction_error = np.rad2deg(np.arccos(np.clip(direction @ true_direction, -1, 1)))
+    # measured (ransac / usac): rotation 0.007 / 0.013 deg, direction 1.0 / 0.33 deg
+    assert rotation_error < 0.1
+    assert direction_error < 2.5
+    assert np.linalg.norm(direction) == pytest.approx(1.0)
+
+
+def test_step_covariance_is_finite_and_grows_as_inliers_drop():
+    config = VOConfig()
+    variances = [np.diag(step_covariance(n, config)) for n in (500, 100, 20, 0)]
+    lost = np.diag(step_covariance(0, config, lost=True))
+    for more, fewer in zip(variances, variances[1:], strict=False):
+        assert np.all(fewer > more)
+    assert np.all(lost > variances[-1])
+    assert np.all(np.isfinite(lost))

@@ -1,0 +1,35 @@
+"""make_frontend: a Frontend from its name ('orb' | 'sift' | 'yolopoint'), for the tools and the node."""
+
+from __future__ import annotations
+
+import os
+
+from yolopoint_ros.errors import ConfigError
+from yolopoint_ros.features.base import Frontend
+
+FRONTENDS = ("orb", "sift", "yolopoint")
+DEFAULT_FRONTEND = "orb"  # until weights are bundled with the package
+
+
+def make_frontend(name: str, weights: str | os.PathLike | None = None, device: str = "auto",
+                  num_features: int = 2000) -> Frontend:
+    """The named frontend; 'yolopoint' needs a checkpoint path, the classical ones take num_features."""
+    if name == "orb":
+        from yolopoint_ros.features.classical import OrbFrontend
+
+        return OrbFrontend(num_features=num_features)
+    if name == "sift":
+        from yolopoint_ros.features.classical import SiftFrontend
+
+        return SiftFrontend(num_features=num_features)
+    if name == "yolopoint":
+        if weights is None:
+            raise ConfigError(
+                "frontend 'yolopoint' needs weights: pass --weights PATH (an official YOLOPoint*.pth.tar, "
+                "see `yolopoint_weights list`) or use --frontend orb"
+            )
+        # Imported here so the classical frontends work without loading torch.
+        from yolopoint_ros.features.yolopoint import YoloPointFrontend
+
+        return YoloPointFrontend.from_weights(weights, device=device)
+    raise ConfigError(f"unknown frontend {name!r}: use one of {', '.join(FRONTENDS)}")

@@ -1,0 +1,159 @@
+"""`vo_offline`: run the VO engine over a KITTI-format sequence; write the trajectory and per-frame timings."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.data.poses import TrajectoryWriter
+from yolopoint_ros.errors import ConfigError, DatasetError, YolopointError
+from yolopoint_ros.features.factory import DEFAULT_FRONTEND, FRONTENDS, make_frontend
+from yolopoint_ros.vo.config import BOX_SOURCES, MODES, SCALE_SOURCES, VOConfig
+from yolopoint_ros.vo.odometry import VisualOdometry
+from yolopoint_ros.vo.types import FrameResult
+
+CSV_COLUMNS = ("frame", "stamp_s", "state", "frontend_ms", "filter_ms", "matching_ms", "pose_ms", "keypoints",
+               "dynamic_removed", "matches", "inliers")
+
+
+def parse_frames(text: str | None) -> slice | None:
+    """'A:B', 'A:' or ':B' -> slice; None -> None (all frames)."""
+    if text is None:
+        return None
+    start, sep, stop = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError(text)
+        return slice(int(start) if start else None, int(stop) if stop else None)
+    except ValueError as exc:
+        raise ConfigError(f"--frames {text!r}: expected A:B with integers, e.g. 0:300 (A or B may be empty)") from exc
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vo_offline", description=__doc__)
+    parser.add_argument("seq_dir", help="KITTI sequence folder, e.g. dataset/sequences/00")
+    parser.add_argument("--output", required=True, help="trajectory file (KITTI poses, one line per frame)")
+    parser.add_argument("--frontend", choices=FRONTENDS, default=None, help=f"default: {DEFAULT_FRONTEND}")
+    parser.add_argument("--weights", help="YOLOPoint checkpoint (.pth.tar), needed by --frontend yolopoint")
+    parser.add_argument("--device", default="auto", help="torch device of the yolopoint frontend: auto|cpu|cuda")
+    parser.add_argument("--num-features", type=int, default=2000, help="keypoints per image of orb/sift")
+    parser.add_argument("--mode", choices=MODES, default="stereo")
+    parser.add_argument("--boxes", choices=BOX_SOURCES, default="model",
+                        help="dynamic-filter boxes: from the frontend, the sequence labels, or no filtering")
+    parser.add_argument("--scale", choices=SCALE_SOURCES, default="unit",
+                        help="mono scale: unit steps, or step lengths from the ground-truth poses")
+    parser.add_argument("--frames", help="A:B, the frames to run (default: all)")
+    parser.add_argument("--timings", help="per-frame CSV: state, timings (ms), keypoints, matches, inliers")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except YolopointError as exc:
+        print(f"vo_offline: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    sequence = KittiSequence(args.seq_dir, parse_frames(args.frames))
+    stereo = args.mode == "stereo"
+    if stereo and not sequence.has_stereo:
+        raise DatasetError(f"{sequence.path}: no image_1/ for stereo; use --mode mono")
+    if args.boxes == "gt" and not sequence.has_labels:
+        raise DatasetError(f"{sequence.path}: --boxes gt needs a labels/ folder; use --boxes model or none")
+    gt_steps = None
+    if not stereo and args.scale == "gt":
+        if sequence.poses is None:
+            raise DatasetError(f"{sequence.path}: --scale gt needs the poses file <root>/poses/{sequence.name}.txt")
+        positions = sequence.poses[:, :3, 3]
+        gt_steps = np.concatenate([[0.0], np.linalg.norm(np.diff(positions, axis=0), axis=1)])
+
+    frontend_name = args.frontend or DEFAULT_FRONTEND
+    frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features)
+    config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale)
+    vo = VisualOdometry(frontend, sequence.camera, config)
+    scale = {"stereo": "stereo baseline (metric)", "unit": "unit steps (no metric scale)",
+             "gt": "ground-truth step lengths"}[vo.scale_source]
+    print(f"vo_offline: frontend {frontend_name}{' (default)' if args.frontend is None else ''}, "
+          f"weights {args.weights or '-'}, mode {args.mode}, boxes {args.boxes}, scale source: {scale}, "
+          f"sequence {sequence.path} ({len(sequence)} frames)")
+
+    results = []
+    with TrajectoryWriter(args.output) as trajectory:
+        progress = Progress(len(sequence), sys.stderr, enabled=not args.no_progress)
+        for i in range(len(sequence)):
+            result = vo.process(sequence.frame(i, stereo=stereo), None if gt_steps is None else gt_steps[i])
+            trajectory.write(result.T_world_cam)
+            results.append(_row(result))
+            progress.update(i + 1)
+        progress.close()
+    if args.timings:
+        write_timings(args.timings, results)
+    _print_summary(results, args.output)
+    return 0
+
+
+def _row(result: FrameResult) -> dict:
+    timings = result.timings_ms
+    return {"frame": result.index, "stamp_s": f"{result.stamp_s:.6f}", "state": result.state.value,
+            **{f"{key}_ms": f"{timings[key]:.3f}" for key in ("frontend", "filter", "matching", "pose")},
+            "keypoints": len(result.features), "dynamic_removed": len(result.dynamic_keypoints_px),
+            "matches": result.num_matches, "inliers": result.num_inliers}
+
+
+def write_timings(path: str, rows: list[dict]) -> None:
+    """The per-frame CSV, written atomically."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _print_summary(rows: list[dict], output: str) -> None:
+    states = Counter(row["state"] for row in rows)
+    total_ms = np.array([sum(float(row[f"{key}_ms"]) for key in ("frontend", "filter", "matching", "pose"))
+                         for row in rows])
+    print(f"vo_offline: {len(rows)} frames -> {Path(output)}; states "
+          + ", ".join(f"{state} {count}" for state, count in sorted(states.items()))
+          + f"; per frame {np.median(total_ms):.1f} ms median, {np.percentile(total_ms, 95):.1f} ms p95")
+
+
+class Progress:
+    """A one-line progress bar on a stream, redrawn at most every 0.2 s."""
+
+    def __init__(self, total: int, stream: TextIO, enabled: bool = True, width: int = 30):
+        self.total, self.stream, self.enabled, self.width = total, stream, enabled, width
+        self._start = time.perf_counter()
+        self._last_draw = 0.0
+
+    def update(self, done: int) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (now - self._last_draw < 0.2 and done < self.total):
+            return
+        self._last_draw = now
+        filled = int(self.width * done / max(self.total, 1))
+        rate = done / max(now - self._start, 1e-9)
+        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {done}/{self.total} frames "
+                          f"{rate:.1f} fps")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

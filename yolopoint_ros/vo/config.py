@@ -1,0 +1,130 @@
+"""VOConfig: every tunable of the VO engine in one frozen, validated dataclass."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from yolopoint_ros.classes import DEFAULT_DYNAMIC_CLASSES
+from yolopoint_ros.errors import ConfigError
+
+MODES = ("stereo", "mono")
+BOX_SOURCES = ("model", "gt", "none")
+ESSENTIAL_METHODS = ("ransac", "usac")
+SCALE_SOURCES = ("unit", "gt")
+
+
+@dataclass(frozen=True)
+class VOConfig:
+    """Configuration of VisualOdometry. Units are pixels, metres, degrees unless a name says otherwise."""
+
+    # 'stereo': left-right triangulation + PnP (metric); 'mono': essential matrix (scale from scale_source).
+    mode: str = "stereo"
+    # Where the dynamic filter's boxes come from: the frontend ('model'), Frame.gt_boxes ('gt'), or no
+    # filtering ('none').
+    box_source: str = "model"
+    # Class names whose boxes remove keypoints (matched against frontend.class_names or KITTI_CLASSES).
+    dynamic_classes: tuple[str, ...] = DEFAULT_DYNAMIC_CLASSES
+    # Boxes grow by this many pixels on every side before filtering, [0, 200].
+    box_margin_px: float = 5.0
+    # Mutual-NN matching of float unit descriptors: largest accepted L2 distance, (0, 2] (SuperPoint 0.7).
+    max_l2_distance: float = 0.7
+    # Mutual-NN matching of packed binary descriptors: largest accepted Hamming distance in bits, [1, 512].
+    max_hamming_distance: int = 64
+    # Lowe ratio test (best / second-best distance) when > 0; 0 disables it. [0, 1).
+    ratio_test: float = 0.0
+    # Stereo: largest |v_left - v_right| of a left-right match in a rectified pair, px, [0, 20].
+    epipolar_tolerance_px: float = 1.5
+    # Stereo: accepted disparity range u_left - u_right in px, 0 < min_disparity_px < max_disparity_px.
+    min_disparity_px: float = 1.0
+    max_disparity_px: float = 256.0
+    # Stereo: triangulated points farther than this are not used for PnP, m, (0, 1e4].
+    max_depth_m: float = 80.0
+    # Stereo: sub-pixel disparity by a zero-mean SAD row search, patch radius px [0, 15] (0 = use the
+    # keypoint positions as matched) and search radius px [1, 10] around the matched right keypoint.
+    stereo_patch_radius_px: int = 5
+    stereo_search_radius_px: int = 2
+    # PnP RANSAC: reprojection threshold px (0, 50], iterations [10, 100000], confidence (0, 1).
+    pnp_reprojection_px: float = 1.0
+    pnp_iterations: int = 200
+    pnp_confidence: float = 0.999
+    # Refine the RANSAC pose with cv2.solvePnPRefineLM on its inliers.
+    pnp_refine: bool = True
+    # Fewer inliers than this gives state WEAK (pose kept, covariance inflated), >= 6.
+    min_inliers: int = 30
+    # Fewer matches/inliers than this is a failure: state LOST, [5, min_inliers].
+    lost_inliers: int = 8
+    # Mono: cv2.findEssentialMat method 'ransac' or 'usac' (USAC_MAGSAC), its threshold px (0, 20] and
+    # confidence (0, 1).
+    essential_method: str = "ransac"
+    essential_threshold_px: float = 1.0
+    essential_confidence: float = 0.999
+    # Mono: 'unit' (every step has length 1, no metric scale) or 'gt' (the caller passes the ground-truth
+    # step length to process()).
+    scale_source: str = "unit"
+    # On LOST: 'constant_velocity' repeats the last good step, 'identity' stands still.
+    lost_motion: str = "constant_velocity"
+    # Step covariance at reference_inliers inliers: sigma of translation (m, > 0) and rotation (deg, > 0);
+    # it scales with reference_inliers / inliers, and by lost_covariance_scale (>= 1) when LOST.
+    sigma_translation_m: float = 0.02
+    sigma_rotation_deg: float = 0.1
+    reference_inliers: int = 200
+    lost_covariance_scale: float = 1.0e4
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ConfigError(f"VOConfig.{f.name}={value} must be a finite number")
+            if f.type == "int" and (isinstance(value, bool) or not isinstance(value, int)):
+                raise ConfigError(f"VOConfig.{f.name}={value!r} must be an integer")
+            if f.type == "bool" and not isinstance(value, bool):
+                raise ConfigError(f"VOConfig.{f.name}={value!r} must be true or false")
+        _choice("mode", self.mode, MODES)
+        _choice("box_source", self.box_source, BOX_SOURCES)
+        _choice("essential_method", self.essential_method, ESSENTIAL_METHODS)
+        _choice("scale_source", self.scale_source, SCALE_SOURCES)
+        _choice("lost_motion", self.lost_motion, ("constant_velocity", "identity"))
+        if isinstance(self.dynamic_classes, str) or not all(isinstance(c, str) for c in self.dynamic_classes):
+            raise ConfigError(
+                f"VOConfig.dynamic_classes={self.dynamic_classes!r} must be a tuple of class names, "
+                "e.g. ('Car', 'Pedestrian')"
+            )
+        object.__setattr__(self, "dynamic_classes", tuple(self.dynamic_classes))
+        _range("box_margin_px", self.box_margin_px, 0.0, 200.0)
+        _range("max_l2_distance", self.max_l2_distance, 0.0, 2.0, low_open=True)
+        _range("max_hamming_distance", self.max_hamming_distance, 1, 512)
+        _range("ratio_test", self.ratio_test, 0.0, 1.0, high_open=True)
+        _range("epipolar_tolerance_px", self.epipolar_tolerance_px, 0.0, 20.0)
+        _range("min_disparity_px", self.min_disparity_px, 0.0, 4096.0, low_open=True)
+        _range("max_disparity_px", self.max_disparity_px, self.min_disparity_px, 4096.0, low_open=True)
+        _range("max_depth_m", self.max_depth_m, 0.0, 1.0e4, low_open=True)
+        _range("stereo_patch_radius_px", self.stereo_patch_radius_px, 0, 15)
+        _range("stereo_search_radius_px", self.stereo_search_radius_px, 1, 10)
+        _range("pnp_reprojection_px", self.pnp_reprojection_px, 0.0, 50.0, low_open=True)
+        _range("pnp_iterations", self.pnp_iterations, 10, 100000)
+        _range("pnp_confidence", self.pnp_confidence, 0.0, 1.0, low_open=True, high_open=True)
+        _range("min_inliers", self.min_inliers, 6, 100000)
+        _range("lost_inliers", self.lost_inliers, 5, self.min_inliers)
+        _range("essential_threshold_px", self.essential_threshold_px, 0.0, 20.0, low_open=True)
+        _range("essential_confidence", self.essential_confidence, 0.0, 1.0, low_open=True, high_open=True)
+        _range("sigma_translation_m", self.sigma_translation_m, 0.0, 1.0e3, low_open=True)
+        _range("sigma_rotation_deg", self.sigma_rotation_deg, 0.0, 180.0, low_open=True)
+        _range("reference_inliers", self.reference_inliers, 1, 100000)
+        _range("lost_covariance_scale", self.lost_covariance_scale, 1.0, 1.0e12)
+
+
+def _choice(name: str, value: object, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ConfigError(f"VOConfig.{name}={value!r} is not one of {', '.join(choices)}")
+
+
+def _range(name: str, value: object, low: float, high: float, low_open: bool = False,
+           high_open: bool = False) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"VOConfig.{name}={value!r} must be a number in [{low}, {high}]")
+    too_low = value <= low if low_open else value < low
+    too_high = value >= high if high_open else value > high
+    if too_low or too_high:
+        interval = f"{'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+        raise ConfigError(f"VOConfig.{name}={value} is out of range {interval}")

@@ -1,0 +1,245 @@
+"""VisualOdometry: frame-to-frame VO (detect, dynamic filter, match, stereo PnP or mono essential)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.errors import ConfigError, InputError
+from yolopoint_ros.features.base import Features, Frontend
+from yolopoint_ros.vo.camera import Camera
+from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
+from yolopoint_ros.vo.matching import Matches, match_features
+from yolopoint_ros.vo.motion import (
+    MotionEstimate,
+    estimate_essential,
+    estimate_pnp,
+    step_covariance,
+)
+from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, triangulate_rectified
+from yolopoint_ros.vo.tracks import TrackIdAssigner
+from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
+
+
+@dataclass(frozen=True)
+class _Tracked:
+    """What the next frame matches against: the previous frame's static left keypoints."""
+
+    features: Features
+    track_ids: np.ndarray
+    points_cam: np.ndarray  # N×3 in the previous camera frame, NaN rows without a stereo match (or mono)
+
+
+@dataclass(frozen=True)
+class _Filtered:
+    left: Features
+    right: Features | None
+    dynamic_keypoints_px: np.ndarray
+    boxes: np.ndarray
+    dynamic_box_mask: np.ndarray
+
+
+class VisualOdometry:
+    """Frame-to-frame visual odometry, as in the YOLOPoint paper: no bundle adjustment, no loop closure.
+
+    `process` is called once per frame in time order; T_world_cam accumulates the steps from the first
+    frame (the world frame) until `reset`.
+    """
+
+    def __init__(self, frontend: Frontend, camera: Camera, config: VOConfig | None = None):
+        self.frontend = frontend
+        self.camera = camera
+        self.config = config if config is not None else VOConfig()
+        if self.config.mode == "stereo" and not camera.is_stereo:
+            raise ConfigError(
+                f"VOConfig.mode='stereo' needs a stereo camera, but the camera has baseline "
+                f"{camera.baseline_m} m: give the right camera's projection (P1 / right camera_info) or use mode='mono'"
+            )
+        self._tracks = TrackIdAssigner()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the trajectory and the tracked keypoints: the next frame becomes the new origin."""
+        self._T_world_cam = np.eye(4)
+        self._last_good_step = np.eye(4)
+        self._previous: _Tracked | None = None
+
+    @property
+    def scale_source(self) -> str:
+        """Where the translation scale comes from: 'stereo' (metric), or the mono scale_source."""
+        return "stereo" if self.config.mode == "stereo" else self.config.scale_source
+
+    def process(self, frame: Frame, gt_step_length_m: float | None = None) -> FrameResult:
+        """Estimate the motion from the previous frame to this one.
+
+        gt_step_length_m: the ground-truth distance travelled since the previous frame; required in mono
+        mode with scale_source 'gt', ignored otherwise.
+        """
+        stereo = self.config.mode == "stereo"
+        self._check_frame(frame, stereo)
+        step_length_m = 1.0 if stereo else self._mono_step_length(gt_step_length_m)
+        timings: dict[str, float] = {}
+
+        start = time.perf_counter()
+        images = [frame.left, frame.right] if stereo else [frame.left]
+        detected = self.frontend.detect(images)
+        timings["frontend"] = _elapsed_ms(start)
+
+        start = time.perf_counter()
+        filtered = self._filter(detected, frame)
+        timings["filter"] = _elapsed_ms(start)
+
+        start = time.perf_counter()
+        left = filtered.left
+        points_cam = np.full((len(left), 3), np.nan)
+        if stereo:
+            points_cam = self._triangulate(left, filtered.right, frame)
+        temporal = Matches.empty()
+        if self._previous is not None:
+            temporal = self._match(self._previous.features, left)
+        track_ids = self._tracks.assign(len(left), None if self._previous is None else self._previous.track_ids,
+                                        temporal)
+        timings["matching"] = _elapsed_ms(start)
+
+        start = time.perf_counter()
+        state, step, num_inliers = self._estimate_step(left, temporal, step_length_m)
+        timings["pose"] = _elapsed_ms(start)
+
+        if state in (TrackingState.OK, TrackingState.WEAK):
+            self._last_good_step = step
+        self._T_world_cam = self._T_world_cam @ step
+        self._previous = _Tracked(left, track_ids, points_cam)
+        # The first frame's identity step is exact by definition: give it the reference covariance.
+        covariance = step_covariance(self.config.reference_inliers if state is TrackingState.INITIALIZING
+                                     else num_inliers, self.config, lost=state is TrackingState.LOST)
+        return FrameResult(
+            stamp_s=frame.stamp_s, index=frame.index, T_world_cam=self._T_world_cam.copy(), T_prev_cam=step,
+            state=state, features=left, track_ids=track_ids, dynamic_keypoints_px=filtered.dynamic_keypoints_px,
+            boxes=filtered.boxes, dynamic_box_mask=filtered.dynamic_box_mask, num_matches=len(temporal),
+            num_inliers=num_inliers, covariance=covariance, timings_ms=timings,
+        )
+
+    def _check_frame(self, frame: Frame, stereo: bool) -> None:
+        images = [("left", frame.left)] + ([("right", frame.right)] if stereo else [])
+        for side, image in images:
+            if image is None:
+                raise InputError(f"frame {frame.index}: stereo mode needs a {side} image (or use mode='mono')")
+            if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3) \
+                    or image.size == 0:
+                raise InputError(
+                    f"frame {frame.index}: {side} image must be a non-empty H×W or H×W×3 uint8 array, got "
+                    f"{getattr(image, 'dtype', type(image))} {getattr(image, 'shape', '')}"
+                )
+        if stereo and frame.left.shape[:2] != frame.right.shape[:2]:
+            raise InputError(f"frame {frame.index}: left {frame.left.shape} and right {frame.right.shape} "
+                             "images differ in size; give a rectified pair")
+
+    def _filter(self, detected: list[Features], frame: Frame) -> _Filtered:
+        """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images."""
+        source = self.config.box_source
+        left_boxes = detected[0].boxes
+        right_boxes = detected[1].boxes if len(detected) > 1 else None
+        class_names: tuple[str, ...] = tuple(self.frontend.class_names)
+        if source == "gt":
+            # Labels exist for image_0 only; a right keypoint on an object can only survive by mismatching
+            # a static left keypoint, which the epipolar constraint and mutual NN make rare.
+            no_labels = frame.gt_boxes is None
+            left_boxes = np.zeros((0, 6), np.float32) if no_labels else np.asarray(frame.gt_boxes, np.float32)
+            right_boxes = left_boxes
+            class_names = KITTI_CLASSES
+        box_is_dynamic = dynamic_box_mask(left_boxes, class_names, self.config.dynamic_classes)
+        if source == "none":
+            left = detected[0]
+            return _Filtered(left, detected[1] if len(detected) > 1 else None, np.zeros((0, 2), np.float32),
+                             left_boxes, box_is_dynamic)
+        margin = self.config.box_margin_px
+        drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
+        right = None
+        if len(detected) > 1:
+            right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
+            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
+            right = detected[1].subset(~drop_right)
+        return _Filtered(detected[0].subset(~drop_left), right, detected[0].keypoints_px[drop_left],
+                         left_boxes, box_is_dynamic)
+
+    def _match(self, features_a: Features, features_b: Features,
+               candidates: tuple[np.ndarray, np.ndarray] | None = None) -> Matches:
+        config = self.config
+        return match_features(features_a, features_b, config.max_l2_distance, config.max_hamming_distance,
+                              config.ratio_test, candidates)
+
+    def _triangulate(self, left: Features, right: Features, frame: Frame) -> np.ndarray:
+        """N×3 points (previous-frame coordinates for the next step) of the left keypoints, NaN rows
+        without a usable stereo match."""
+        config = self.config
+        points_cam = np.full((len(left), 3), np.nan)
+        if len(left) == 0 or len(right) == 0:
+            return points_cam
+        pairs = self._match(left, right, stereo_candidates(left.keypoints_px, right.keypoints_px, config))
+        keypoints_left = left.keypoints_px[pairs.index_a]
+        keypoints_right = right.keypoints_px[pairs.index_b]
+        disparity = (keypoints_left[:, 0] - keypoints_right[:, 0]).astype(np.float64)
+        usable = np.ones(len(pairs), bool)
+        if config.stereo_patch_radius_px > 0:
+            disparity, usable = refine_disparities(_gray(frame.left), _gray(frame.right), keypoints_left,
+                                                   keypoints_right, config.stereo_patch_radius_px,
+                                                   config.stereo_search_radius_px)
+        usable &= disparity >= config.min_disparity_px
+        points = triangulate_rectified(self.camera, keypoints_left[usable], disparity[usable])
+        near = points[:, 2] <= config.max_depth_m
+        points_cam[pairs.index_a[usable][near]] = points[near]
+        return points_cam
+
+    def _estimate_step(self, left: Features, temporal: Matches,
+                       mono_step_length_m: float) -> tuple[TrackingState, np.ndarray, int]:
+        """(state, T_prev_cam, inliers) of this frame; a LOST step is the configured guess."""
+        if self._previous is None:
+            return TrackingState.INITIALIZING, np.eye(4), 0
+        config = self.config
+        estimate: MotionEstimate | None = None
+        if config.mode == "stereo":
+            points_prev = self._previous.points_cam[temporal.index_a]
+            has_depth = np.isfinite(points_prev).all(axis=1)
+            if has_depth.sum() >= config.lost_inliers:
+                estimate = estimate_pnp(points_prev[has_depth], left.keypoints_px[temporal.index_b[has_depth]],
+                                        self.camera, config)
+        elif len(temporal) >= config.lost_inliers:
+            estimate = estimate_essential(self._previous.features.keypoints_px[temporal.index_a],
+                                          left.keypoints_px[temporal.index_b], self.camera, config)
+            if estimate is not None:
+                estimate = MotionEstimate(_scaled(estimate.T_prev_cam, mono_step_length_m), estimate.inliers)
+        if estimate is None or estimate.num_inliers < config.lost_inliers:
+            guess = self._last_good_step if config.lost_motion == "constant_velocity" else np.eye(4)
+            return TrackingState.LOST, guess.copy(), 0 if estimate is None else estimate.num_inliers
+        state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
+        return state, estimate.T_prev_cam, estimate.num_inliers
+
+    def _mono_step_length(self, gt_step_length_m: float | None) -> float:
+        """Length of this frame's mono step: 1 for scale_source 'unit', else the given ground truth."""
+        if self.config.scale_source == "unit":
+            return 1.0
+        if gt_step_length_m is None or not np.isfinite(gt_step_length_m) or gt_step_length_m < 0:
+            raise InputError(
+                f"mono VO with scale_source='gt' needs gt_step_length_m >= 0 for every frame, got "
+                f"{gt_step_length_m}: pass the ground-truth step length or use scale_source='unit'"
+            )
+        return float(gt_step_length_m)
+
+
+def _scaled(T_prev_cam: np.ndarray, length_m: float) -> np.ndarray:
+    T = T_prev_cam.copy()
+    T[:3, 3] *= length_m
+    return T
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+
+
+def _elapsed_ms(start: float) -> float:
+    return (time.perf_counter() - start) * 1000.0

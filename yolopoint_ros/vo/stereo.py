@@ -1,0 +1,85 @@
+"""Rectified stereo: which left-right pairs are allowed, sub-pixel disparity by row search, triangulation."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from yolopoint_ros.vo.camera import Camera
+from yolopoint_ros.vo.config import VOConfig
+
+
+def stereo_candidates(keypoints_left_px: np.ndarray, keypoints_right_px: np.ndarray,
+                      config: VOConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate pairs (index_left, index_right) allowed by the rectified epipolar constraint
+    (|v_left - v_right| <= tolerance) and the disparity range, found by a row search, not all pairs."""
+    tolerance = config.epipolar_tolerance_px
+    order = np.argsort(keypoints_right_px[:, 1], kind="stable")
+    rows_right = keypoints_right_px[order, 1]
+    low = np.searchsorted(rows_right, keypoints_left_px[:, 1] - tolerance, side="left")
+    high = np.searchsorted(rows_right, keypoints_left_px[:, 1] + tolerance, side="right")
+    index_left, position = expand_runs(low, high)
+    index_right = order[position]
+    disparity = keypoints_left_px[index_left, 0] - keypoints_right_px[index_right, 0]
+    keep = (disparity >= config.min_disparity_px) & (disparity <= config.max_disparity_px)
+    return index_left[keep], index_right[keep]
+
+
+def triangulate_rectified(camera: Camera, keypoints_left_px: np.ndarray, disparity_px: np.ndarray) -> np.ndarray:
+    """N×3 points in the left camera frame from left pixels and their disparities: z = fx·baseline / d."""
+    z = camera.fx * camera.baseline_m / np.asarray(disparity_px, np.float64)
+    x = (keypoints_left_px[:, 0] - camera.cx) * z / camera.fx
+    y = (keypoints_left_px[:, 1] - camera.cy) * z / camera.fy
+    return np.stack([x, y, z], axis=1)
+
+
+def refine_disparities(left_gray: np.ndarray, right_gray: np.ndarray, keypoints_left_px: np.ndarray,
+                       keypoints_right_px: np.ndarray, patch_radius_px: int,
+                       search_radius_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel disparities of matched pairs by a row search on the full-resolution images.
+
+    The (2r+1)² patch at the left keypoint is compared (zero-mean SAD) with right patches on the same row
+    within ±search_radius_px of the matched right keypoint; a parabola through the best cost and its
+    neighbours gives the sub-pixel offset. Pyramid keypoints are only as precise as their level, and depth
+    error grows with the square of depth, so this matters for far points. Returns (disparity px, valid):
+    invalid where a patch leaves the image or the best offset is at the search border (a mismatch).
+    """
+    height, width = left_gray.shape
+    r, s = patch_radius_px, search_radius_px
+    u_left = np.rint(keypoints_left_px[:, 0]).astype(np.int64)
+    v = np.rint(keypoints_left_px[:, 1]).astype(np.int64)
+    u_right = np.rint(keypoints_right_px[:, 0]).astype(np.int64)
+    valid = ((v - r >= 0) & (v + r < height) & (u_left - r >= 0) & (u_left + r < width)
+             & (u_right - s - r >= 0) & (u_right + s + r < width))
+    disparity = np.full(len(keypoints_left_px), np.nan)
+    if not valid.any():
+        return disparity, valid
+    u_left, v, u_right = u_left[valid], v[valid], u_right[valid]
+    steps = np.arange(-r, r + 1)
+    offsets = np.arange(-s, s + 1)
+    rows = v[:, None, None] + steps[None, :, None]
+    left_patches = left_gray[rows, u_left[:, None, None] + steps[None, None, :]].astype(np.float32)
+    right_cols = u_right[:, None, None, None] + offsets[None, :, None, None] + steps[None, None, None, :]
+    right_patches = right_gray[rows[:, None], right_cols].astype(np.float32)
+    left_patches -= left_patches.mean(axis=(1, 2), keepdims=True)
+    right_patches -= right_patches.mean(axis=(2, 3), keepdims=True)
+    costs = np.abs(left_patches[:, None] - right_patches).sum(axis=(2, 3))
+    best = np.argmin(costs, axis=1)
+    interior = (best > 0) & (best < len(offsets) - 1)
+    index = np.arange(len(best))
+    before = costs[index, np.clip(best - 1, 0, None)]
+    at = costs[index, best]
+    after = costs[index, np.clip(best + 1, None, len(offsets) - 1)]
+    curvature = before - 2.0 * at + after
+    delta = np.where(curvature > 0, 0.5 * (before - after) / np.where(curvature > 0, curvature, 1.0), 0.0)
+    refined = u_left - (u_right + offsets[best] + np.clip(delta, -0.5, 0.5))
+    disparity[np.flatnonzero(valid)] = np.where(interior, refined, np.nan)
+    valid[np.flatnonzero(valid)] = interior
+    return disparity, valid
+
+
+def expand_runs(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For query i with the run [low[i], high[i]) of a sorted array: (query index, position) of every element."""
+    counts = np.maximum(high - low, 0)
+    query = np.repeat(np.arange(len(low)), counts)
+    within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return query, np.repeat(low, counts) + within
