@@ -35,7 +35,7 @@ setup(
     ],
     install_requires=[
         "torch>=2.1",
-        "numpy>=2.0",
+        "numpy>=1.24",
         "opencv-python-headless>=4.8",
         "rosbags>=0.10",
         "mcap>=1.1",

@@ -30,12 +30,15 @@ def test_colcon_build_installs_executables_and_ament_index(tmp_path):
     for name in ("vo_node", "bag_player", "kitti_to_bag", "vo_offline", "kitti_eval"):
         assert os.access(install / "lib" / "yolopoint_ros" / name, os.X_OK), name
 
+    # What `source install/setup.bash` does for Python, with `-S` so this venv's editable install of the
+    # source tree cannot win over the installed copy.
     python_dir = f"python{sysconfig.get_python_version()}"
-    env = dict(os.environ, PYTHONPATH=str(install / "lib" / python_dir / "site-packages"))
-    where = subprocess.run([sys.executable, "-c", "import yolopoint_ros; print(yolopoint_ros.__file__)"],
-                           env=env, capture_output=True, text=True, check=True).stdout
-    assert where.startswith(str(install)), where  # the installed copy, not the source tree
-    result = subprocess.run([str(install / "lib" / "yolopoint_ros" / "vo_node"), "--help"], env=env,
-                            capture_output=True, text=True, timeout=60)
+    site = [str(install / "lib" / python_dir / "site-packages"), sysconfig.get_paths()["purelib"]]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(site))
+    where = subprocess.run([sys.executable, "-S", "-c", "import yolopoint_ros; print(yolopoint_ros.__file__)"],
+                           env=env, cwd=tmp_path, capture_output=True, text=True, check=True).stdout
+    assert where.startswith(str(install)), where
+    result = subprocess.run([sys.executable, "-S", str(install / "lib" / "yolopoint_ros" / "vo_node"), "--help"],
+                            env=env, cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "usage" in result.stdout.lower() and "trajectory_file" in result.stdout

@@ -22,9 +22,13 @@ IGNORED_CLASS = "DontCare"  # KITTI's label for unlabelled regions: a Detect cha
 
 # Plain numpy scalars and dtypes appear in official training metrics; they cannot run code. Files written
 # with numpy 1 name the scalar constructor numpy.core.multiarray.scalar, numpy 2 moved it to numpy._core.
+try:
+    from numpy._core.multiarray import scalar as _numpy_scalar
+except ImportError:  # numpy 1 (e.g. Ubuntu 24.04's, which ROS Jazzy uses)
+    from numpy.core.multiarray import scalar as _numpy_scalar
 _SAFE_NUMPY_GLOBALS = [
-    np._core.multiarray.scalar,
-    (np._core.multiarray.scalar, "numpy.core.multiarray.scalar"),
+    _numpy_scalar,
+    (_numpy_scalar, "numpy.core.multiarray.scalar"),
     np.dtype,
 ] + [type(np.dtype(t)) for t in (np.float16, np.float32, np.float64, np.int32, np.int64, np.bool_)]
 
