@@ -46,7 +46,7 @@ yolopoint_vo:
     # stereo: triangulated points farther than this are not used
     max_depth_m: 80.0
     # PnP RANSAC reprojection threshold
-    pnp_reprojection_px: 2.0
+    pnp_reprojection_px: 1.0
     # PnP RANSAC iterations
     pnp_iterations: 200
     # PnP RANSAC confidence

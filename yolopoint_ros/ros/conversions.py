@@ -14,6 +14,7 @@ from yolopoint_ros.vo.camera import Camera
 
 # Channels per supported 8-bit encoding; the node hands mono as H×W and colour as H×W×3 BGR.
 _CHANNELS = {"mono8": 1, "bgr8": 3, "rgb8": 3}
+SUPPORTED_ENCODINGS = frozenset(_CHANNELS)
 _UNSUPPORTED_HINT = {
     "mono16": "16-bit images are not supported: publish mono8 (e.g. scale to 8 bit in the camera driver)",
     "16UC1": "16-bit images are not supported: publish mono8",
@@ -179,7 +180,20 @@ def pointcloud2_to_structured(msg: PointCloud2) -> np.ndarray:
 
 
 def camera_from_info(left: CameraInfo, right: CameraInfo | None = None) -> Camera:
-    """A rectified Camera from camera_info: P when set (else K); stereo baseline = -P_right[0,3]/fx."""
+    """A rectified Camera from camera_info: P when set (else K); stereo baseline = -P_right[0,3]/fx.
+
+    Raises InputError naming the field for non-finite P/K, zero focal lengths or sizes, and a bad stereo pair.
+    """
+    infos = {"left": left} if right is None else {"left": left, "right": right}
+    for side, info in infos.items():
+        for name in ("p", "k"):
+            values = np.asarray(getattr(info, name), dtype=float)
+            if not np.all(np.isfinite(values)):
+                raise InputError(f"{side} camera_info {name.upper()} = {values.tolist()} holds NaN or inf: publish "
+                                 "the calibrated (finite) intrinsics of the camera")
+        if info.width == 0 or info.height == 0:
+            raise InputError(f"{side} camera_info width x height = {info.width}x{info.height}: set them to the "
+                             "size of the images the calibration belongs to")
     P_left = np.asarray(left.p, dtype=float).reshape(3, 4)
     if P_left[0, 0] == 0.0:
         P_left = np.hstack([np.asarray(left.k, dtype=float).reshape(3, 3), np.zeros((3, 1))])

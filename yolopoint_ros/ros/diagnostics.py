@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import time
-from collections import deque
+from collections import Counter, deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
 from yolopoint_ros.vo.types import FrameResult, TrackingState
+
+# Why a frame was not processed; each kind is a `rejected_<kind>` key of /diagnostics (0 until it happens).
+REJECTION_KINDS = ("no_camera_info", "camera_info", "encoding", "image_size", "duplicate_stamp", "old_stamp",
+                   "unpaired", "non_finite", "invalid", "internal")
 
 _LEVELS = {TrackingState.OK: DiagnosticStatus.OK, TrackingState.INITIALIZING: DiagnosticStatus.OK,
            TrackingState.WEAK: DiagnosticStatus.WARN, TrackingState.LOST: DiagnosticStatus.ERROR}
@@ -21,8 +25,9 @@ class PipelineStats:
         self.latencies_ms: deque[float] = deque(maxlen=latency_window)
         self.processed = 0
         self.dropped = 0  # overwritten by a newer frame before the pipeline took it
-        self.rejected = 0  # bad image or camera_info, or no camera_info yet
+        self.rejected: Counter[str] = Counter()  # per REJECTION_KINDS entry
         self.resets = 0
+        self.lost = 0  # frames whose motion could not be estimated (the 1 Hz `state` shows only the last)
         self.last: FrameResult | None = None
         self._period_start = time.monotonic()
         self._period_frames = 0
@@ -30,6 +35,7 @@ class PipelineStats:
     def frame_done(self, received_monotonic: float, result: FrameResult) -> None:
         self.latencies_ms.append((time.monotonic() - received_monotonic) * 1e3)
         self.processed += 1
+        self.lost += result.state is TrackingState.LOST
         self._period_frames += 1
         self.last = result
 
@@ -47,9 +53,11 @@ class PipelineStats:
             "latency_p95_ms": f"{p95:.1f}",
             "frames_processed": str(self.processed),
             "frames_dropped": str(self.dropped),
-            "frames_rejected": str(self.rejected),
+            "frames_rejected": str(sum(self.rejected.values())),
+            **{f"rejected_{kind}": str(self.rejected[kind]) for kind in REJECTION_KINDS},
             "stereo_unpaired": str(unpaired),
             "resets": str(self.resets),
+            "frames_lost": str(self.lost),
             "keypoints": str(len(last.features)) if last else "0",
             "dynamic_keypoints": str(len(last.dynamic_keypoints_px)) if last else "0",
             "matches": str(last.num_matches) if last else "0",

@@ -23,9 +23,12 @@ class ParamSpec:
     low: float | None = None
     high: float | None = None
     choices: tuple[str, ...] = ()
+    allow_empty: bool = True  # False: an empty string is refused (a frame id must name a frame)
 
     def check(self, value: object) -> str | None:
         """Why `value` is refused for this parameter, or None when it is fine."""
+        if not self.allow_empty and value == "":
+            return f"parameter {self.name} must not be empty: give a name such as {self.default!r}"
         if self.choices and value not in self.choices:
             return f"parameter {self.name}={value!r} is not one of {', '.join(self.choices)}"
         if self.low is not None and isinstance(value, int | float) and not self.low <= value <= self.high:
@@ -50,7 +53,7 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               choices=("sensor_data", "reliable")),
     ParamSpec("stereo_queue_size", 10, "left/right images kept while waiting for the other image of a stamp",
               low=1, high=1000),
-    ParamSpec("odom_frame", "odom", "frame_id of ~/odometry and ~/path", read_only=False),
+    ParamSpec("odom_frame", "odom", "frame_id of ~/odometry and ~/path", read_only=False, allow_empty=False),
     ParamSpec("base_frame", "", "child_frame_id of ~/odometry; empty = the image's frame_id", read_only=False),
     ParamSpec("path_length", 1000, "poses kept in ~/path (oldest dropped first)", read_only=False,
               low=1, high=1_000_000),

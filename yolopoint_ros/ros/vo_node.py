@@ -7,7 +7,7 @@ import json
 import sys
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +31,7 @@ from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, InputError, YolopointError
 from yolopoint_ros.ros.conversions import (
     R_BODY_CAM,
+    SUPPORTED_ENCODINGS,
     cam_to_body,
     camera_from_info,
     copy_header,
@@ -52,7 +53,9 @@ from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, FrameResult
 
 NODE_NAME = "yolopoint_vo"
-_THROTTLE_S = 5.0
+_THROTTLE_S = 5.0  # each kind of rejected frame is logged at most once per interval
+# A stamp this far behind the last one is a bag loop or a restarted driver (reset); less is an out-of-order frame.
+_LOOP_JUMP_S = 1.0
 _UNKNOWN_TWIST_VARIANCE = 1.0e6  # finite (filters reject inf) but large enough to mean "unknown"
 
 
@@ -110,6 +113,9 @@ class VoNode(Node):
         self._reset_outputs()
 
         self._stats = PipelineStats()
+        self._reject_lock = threading.Lock()  # rejections come from the executor and the worker thread
+        self._reject_logged_at: dict[str, float] = {}
+        self._reject_suppressed: Counter[str] = Counter()
         self._pairer: StereoPairer[Image] = StereoPairer(values["stereo_queue_size"])
         self._infos: dict[str, CameraInfo | None] = {"left": None, "right": None}
         self._info_camera: tuple[tuple, Camera] | None = None
@@ -169,10 +175,10 @@ class VoNode(Node):
         unpaired_before = self._pairer.unpaired
         pair = self._pairer.add(side, stamp_ns, msg)
         if self._pairer.unpaired > unpaired_before:
-            self.get_logger().warning(
-                f"stereo: an image without a partner of the same stamp on {self._topic('image')} / "
-                f"{self._topic('right/image')} was dropped ({self._pairer.unpaired} so far); both cameras "
-                "must be stamped identically", throttle_duration_sec=_THROTTLE_S)
+            self._reject("unpaired",
+                         f"stereo: an image without a partner of the same stamp on {self._topic('image')} / "
+                         f"{self._topic('right/image')} was dropped ({self._pairer.unpaired} so far); both cameras "
+                         "must be stamped identically", self._pairer.unpaired - unpaired_before)
         if pair is not None:
             self._submit(*pair)
 
@@ -192,9 +198,8 @@ class VoNode(Node):
         frame = _Pending(left, right, time.monotonic())
         missing = self._missing_camera_info()
         if self._held is not None:
-            self._stats.rejected += 1
-            self.get_logger().warning(f"no camera_info received yet on {missing}: frame skipped",
-                                      throttle_duration_sec=_THROTTLE_S)
+            self._reject("no_camera_info", f"no camera_info received yet on {missing}: frame skipped; publish "
+                         "camera_info alongside the images (or remap camera_info to the camera's topic)")
         # Drivers and bags often send a frame's camera_info just after its image: the frame waits for it
         # until the next frame comes.
         self._held = frame if missing else None
@@ -220,12 +225,24 @@ class VoNode(Node):
             try:
                 self._process(pending)
             except YolopointError as exc:
-                self._stats.rejected += 1
-                self.get_logger().error(f"frame skipped: {exc}", throttle_duration_sec=_THROTTLE_S)
+                self._reject("invalid", f"frame skipped: {exc}")
             except Exception as exc:  # noqa: BLE001  (the node keeps running whatever one frame does)
-                self._stats.rejected += 1
-                self.get_logger().error(f"frame skipped after an unexpected error: {exc!r}",
-                                        throttle_duration_sec=_THROTTLE_S)
+                self._reject("internal", f"frame skipped after an unexpected error: {exc!r} (please report it)")
+
+    def _reject(self, kind: str, reason: str, count: int = 1) -> None:
+        """Count `count` unusable frames of `kind` (a REJECTION_KINDS entry) and log why, at most once per
+        kind per _THROTTLE_S (rclpy throttles per call site, which would let one kind hide the others)."""
+        now = time.monotonic()
+        with self._reject_lock:
+            self._stats.rejected[kind] += count
+            logged_at = self._reject_logged_at.get(kind)
+            if logged_at is not None and now - logged_at < _THROTTLE_S:
+                self._reject_suppressed[kind] += count
+                return
+            self._reject_logged_at[kind] = now
+            suppressed = self._reject_suppressed.pop(kind, 0)
+        more = f" [+{suppressed} more since the last report]" if suppressed else ""
+        self.get_logger().warning(f"rejected ({kind}): {reason}{more}")
 
     def _camera(self) -> Camera:
         """The camera of the latest camera_info (both exist: _submit holds frames until they do)."""
@@ -235,18 +252,46 @@ class VoNode(Node):
             self._info_camera = (key, camera_from_info(left, right))
         return self._info_camera[1]
 
+    def _images(self, pending: _Pending, camera: Camera) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The frame's images as numpy, or None when one is unusable (rejected by kind)."""
+        images = []
+        for side, msg in (("left", pending.left), ("right", pending.right)):
+            if msg is None:
+                images.append(None)
+                continue
+            try:
+                image = image_to_numpy(msg)
+            except InputError as exc:
+                self._reject("encoding" if msg.encoding not in SUPPORTED_ENCODINGS else "image_size",
+                             f"{side} image: {exc}")
+                return None
+            if image.shape[:2] != (camera.height, camera.width):
+                self._reject("image_size", f"{side} image is {image.shape[1]}x{image.shape[0]} but camera_info "
+                             f"says {camera.width}x{camera.height}: publish the camera_info of these images")
+                return None
+            images.append(image)
+        return images[0], images[1]
+
     def _process(self, pending: _Pending) -> None:
-        camera = self._camera()
-        left = image_to_numpy(pending.left)
-        right = image_to_numpy(pending.right) if pending.right is not None else None
-        for side, image in (("left", left), ("right", right)):
-            if image is not None and image.shape[:2] != (camera.height, camera.width):
-                raise InputError(f"{side} image is {image.shape[1]}x{image.shape[0]} but camera_info says "
-                                 f"{camera.width}x{camera.height}: publish the camera_info of these images")
+        try:
+            camera = self._camera()
+        except InputError as exc:
+            self._reject("camera_info", f"{exc}; frames are skipped until a usable camera_info arrives")
+            return
+        images = self._images(pending, camera)
+        if images is None:
+            return
+        left, right = images
         stamp_s = stamp_to_seconds(pending.left.header.stamp)
         with self._vo_lock:
-            if self._last_stamp_s is not None and stamp_s < self._last_stamp_s:
-                self.get_logger().warning(f"time jumped back from {self._last_stamp_s:.3f} s to {stamp_s:.3f} s "
+            last_s = self._last_stamp_s
+            if last_s is not None and last_s - _LOOP_JUMP_S < stamp_s <= last_s:
+                kind, what = ("duplicate_stamp", "repeats") if stamp_s == last_s else ("old_stamp", "is older than")
+                self._reject(kind, f"stamp {stamp_s:.9f} s {what} the last processed frame's ({last_s:.9f} s): "
+                             "frames must come with increasing stamps (check the driver's clock)")
+                return
+            if last_s is not None and stamp_s < last_s:
+                self.get_logger().warning(f"time jumped back from {last_s:.3f} s to {stamp_s:.3f} s "
                                           "(bag loop?): odometry reset")
                 self._reset_locked()
             if self._vo is None or self._vo_camera != camera:
@@ -256,6 +301,12 @@ class VoNode(Node):
                 self._vo = VisualOdometry(self._frontend, camera, self._config)
                 self._vo_camera = camera
             result = self._vo.process(Frame(stamp_s, left, right, index=self._frame_index))
+            if not all(np.all(np.isfinite(a)) for a in (result.T_world_cam, result.T_prev_cam, result.covariance)):
+                # Never publish NaN: restart the engine from its origin rather than poison every later pose.
+                self._reject("non_finite", f"the VO engine returned a non-finite pose or covariance at "
+                             f"{stamp_s:.3f} s: odometry reset (please report this with the input)")
+                self._reset_locked()
+                return
             self._frame_index += 1
             self._publish(pending.left, left, result, stamp_s)
             self._last_stamp_s = stamp_s
@@ -265,7 +316,7 @@ class VoNode(Node):
     def _publish(self, msg: Image, image: np.ndarray, result: FrameResult, stamp_s: float) -> None:
         # The pose is on disk before any message announces the frame.
         if self._trajectory is not None:
-            self._trajectory.write(result.T_world_cam)
+            self._trajectory.write(result.T_world_cam, result.stamp_s)
         header = copy_header(msg.header)
         self._keypoints_pub.publish(keypoints_to_pointcloud2(result.features, result.track_ids, header))
         self._detections_pub.publish(detections_to_pointcloud2(result.boxes, result.dynamic_box_mask, header))
@@ -372,8 +423,9 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (YolopointError, ParameterException) as exc:
-        hint = " (floating-point parameters need a decimal point, e.g. 5.0)" if isinstance(
-            exc, InvalidParameterTypeException) else ""
+        integer_for_float = isinstance(exc, InvalidParameterTypeException) and (
+            "of type 'INTEGER', expecting type 'DOUBLE'" in str(exc))
+        hint = " (floating-point parameters need a decimal point, e.g. 5.0)" if integer_for_float else ""
         print(f"vo_node: {exc}{hint}", file=sys.stderr)
         return 2
     finally:
