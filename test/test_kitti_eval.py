@@ -390,3 +390,31 @@ def test_plot_is_a_valid_png_written_atomically(drive_files, tmp_path):
         pixels = np.asarray(image.convert("L"))
     assert pixels.std() > 5  # something was drawn
     assert sorted(p.name for p in plot_path.parent.iterdir()) == ["eval.png"]  # no temporary left behind
+
+
+def test_a_run_that_dropped_frames_is_paired_with_ground_truth_by_stamp(tmp_path, capsys):
+    """TrajectoryWriter writes stamps beside the poses; kitti_eval pairs them with times.txt."""
+    from yolopoint_ros.data.kitti import write_times
+    from yolopoint_ros.data.poses import TrajectoryWriter, times_path_for
+
+    root = tmp_path / "kitti"
+    gt = drive(np.random.default_rng(3), 120)
+    write_poses(root / "poses" / "00.txt", gt)
+    (root / "sequences" / "00").mkdir(parents=True)
+    write_times(root / "sequences" / "00" / "times.txt", 0.1 * np.arange(120))
+    kept = np.setdiff1d(np.arange(120), np.r_[20:31, 70:75])  # a live run that dropped 16 frames
+    est = tmp_path / "live.txt"
+    with TrajectoryWriter(est) as writer:
+        for i in kept:
+            writer.write(gt[i], 0.1 * i)
+    assert times_path_for(est) == tmp_path / "live_times.txt"
+
+    code, out, _ = run_cli(capsys, "--gt", str(root / "poses" / "00.txt"), "--est", str(est), "--json")
+    summary = json.loads(out)
+    assert code == 0 and summary["frames"] == len(kept)
+    assert summary["ate_rmse_m"] < 1e-6 and summary["t_rel_percent"] < 1e-6
+    assert any("16 of them without an estimate" in note for note in summary["notes"])
+
+    times_path_for(est).write_text("".join(f"{0.1 * i + 0.05:.9f}\n" for i in kept))  # half a frame off
+    code, _, err = run_cli(capsys, "--gt", str(root / "poses" / "00.txt"), "--est", str(est))
+    assert code == 2 and "match no ground-truth stamp" in err

@@ -46,23 +46,38 @@ def write_poses(path: str | os.PathLike, poses: np.ndarray) -> None:
         tmp.write_text("".join(format_pose(T) + "\n" for T in poses))
 
 
+def times_path_for(trajectory_path: str | os.PathLike) -> Path:
+    """The stamps file written beside a trajectory: traj.txt -> traj_times.txt (KITTI times.txt format)."""
+    path = Path(trajectory_path)
+    return path.with_name(f"{path.stem}_times{path.suffix or '.txt'}")
+
+
 class TrajectoryWriter:
-    """Appends one KITTI pose line per frame and flushes it, so a killed run keeps every finished frame."""
+    """Appends one KITTI pose line per frame, and its stamp to times_path_for(path), flushing both.
+
+    A killed run keeps every finished frame; the stamps let an evaluation pair poses with ground truth
+    even when frames were dropped.
+    """
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
+        self.times_path = times_path_for(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: TextIO = open(self.path, "w", buffering=1)  # noqa: SIM115 (lives as long as the writer)
+        self._file: TextIO = open(self.path, "w")  # noqa: SIM115 (lives as long as the writer)
+        self._times: TextIO = open(self.times_path, "w")  # noqa: SIM115
 
-    def write(self, T_world_cam: np.ndarray) -> None:
-        if not np.all(np.isfinite(T_world_cam)):
-            raise ValueError("refusing to write a non-finite pose")
-        self._file.write(format_pose(T_world_cam) + "\n")
-        self._file.flush()
-        os.fsync(self._file.fileno())
+    def write(self, T_world_cam: np.ndarray, stamp_s: float) -> None:
+        if not np.all(np.isfinite(T_world_cam)) or not np.isfinite(stamp_s):
+            raise ValueError("refusing to write a non-finite pose or stamp")
+        # The stamp goes first: a pose line is only ever present together with its stamp.
+        for file, line in ((self._times, f"{stamp_s:.9f}\n"), (self._file, format_pose(T_world_cam) + "\n")):
+            file.write(line)
+            file.flush()
+            os.fsync(file.fileno())
 
     def close(self) -> None:
         self._file.close()
+        self._times.close()
 
     def __enter__(self) -> TrajectoryWriter:
         return self

@@ -16,6 +16,13 @@ import sys
 import time
 from pathlib import Path
 
+# The node's inputs and the kitti2bag-style topics that kitti_to_bag writes for them.
+NODE_INPUTS = ("image", "camera_info", "right/image", "right/camera_info")
+CAMERA_TOPICS = (
+    "/kitti/camera_gray_left/image_raw", "/kitti/camera_gray_left/camera_info",
+    "/kitti/camera_gray_right/image_raw", "/kitti/camera_gray_right/camera_info",
+)
+
 
 def _run(argv: list[str]) -> None:
     print("$ " + " ".join(argv), flush=True)
@@ -39,20 +46,18 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str) -> 
     trajectory = out / "trajectory_live.txt"
     env = _ros_env()
     print(f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST", flush=True)
+    remaps = [arg for name, topic in zip(NODE_INPUTS, CAMERA_TOPICS, strict=True) for arg in ("-r", f"{name}:={topic}")]
     node_cmd = [
         sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args",
         "-p", "use_sim_time:=true", "-p", "mode:=stereo", "-p", f"frontend:={frontend}",
-        "-p", f"trajectory_file:={trajectory}",
-        "-r", "image:=/kitti/camera_gray_left/image_raw",
-        "-r", "camera_info:=/kitti/camera_gray_left/camera_info",
-        "-r", "right/image:=/kitti/camera_gray_right/image_raw",
-        "-r", "right/camera_info:=/kitti/camera_gray_right/camera_info",
+        "-p", f"trajectory_file:={trajectory}", *remaps,
     ]
     print("$ " + " ".join(node_cmd), flush=True)
     node = subprocess.Popen(node_cmd, env=env)
     try:
+        # Only the topics the node subscribes to, so waiting for their subscriber cannot hang on the others.
         player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
-                      "--wait-for-subscribers", "4"]
+                      "--topics", *CAMERA_TOPICS, "--wait-for-subscribers"]
         print("$ " + " ".join(player_cmd), flush=True)
         subprocess.run(player_cmd, env=env, check=True, timeout=600)
         _wait_for_lines(trajectory, frames, timeout_s=30.0)

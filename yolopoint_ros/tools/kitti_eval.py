@@ -5,12 +5,30 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
-from yolopoint_ros.data.poses import read_poses
+from yolopoint_ros.data.kitti import read_times
+from yolopoint_ros.data.poses import read_poses, times_path_for
 from yolopoint_ros.errors import YolopointError
 from yolopoint_ros.eval.alignment import ALIGNMENTS
+from yolopoint_ros.eval.association import associate_by_stamps
 from yolopoint_ros.eval.odometry import evaluate_trajectories, format_report
 from yolopoint_ros.eval.plots import plot_evaluation
+
+
+def _gt_times_path(args: argparse.Namespace) -> Path | None:
+    if args.gt_times:
+        return Path(args.gt_times)
+    gt = Path(args.gt)  # KITTI layout: <root>/poses/XX.txt and <root>/sequences/XX/times.txt
+    candidate = gt.parent.parent / "sequences" / gt.stem / "times.txt"
+    return candidate if candidate.is_file() else None
+
+
+def _est_times_path(args: argparse.Namespace) -> Path | None:
+    if args.est_times:
+        return Path(args.est_times)
+    candidate = times_path_for(args.est)
+    return candidate if candidate.is_file() else None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,14 +42,27 @@ def main(argv: list[str] | None = None) -> int:
         "--align", choices=ALIGNMENTS, help="Umeyama alignment of positions (default: se3, sim3 with --mono)"
     )
     parser.add_argument("--mono", action="store_true", help="monocular estimate of unknown scale: implies --align sim3")
+    parser.add_argument("--gt-times", help="ground-truth stamps (default: sequences/XX/times.txt beside poses/XX.txt)")
+    parser.add_argument("--est-times", help="estimate stamps (default: the _times.txt our tools write beside it)")
     parser.add_argument("--plot", metavar="PNG", help="write a figure: top view and errors over distance")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     args = parser.parse_args(argv)
     align = args.align or ("sim3" if args.mono else "se3")
 
     try:
-        evaluation = evaluate_trajectories(read_poses(args.gt), read_poses(args.est), align)
+        gt_poses, est_poses = read_poses(args.gt), read_poses(args.est)
+        gt_times, est_times = _gt_times_path(args), _est_times_path(args)
+        note = None
+        if gt_times and est_times:  # else estimate row i is ground-truth frame i
+            frames = associate_by_stamps(read_times(gt_times), read_times(est_times), len(gt_poses), len(est_poses))
+            gt_poses = gt_poses[frames]
+            dropped = int(frames[-1] - frames[0] + 1 - len(frames)) if len(frames) else 0
+            note = (f"poses paired with ground truth by stamp ({est_times.name}): frames {frames[0]}–{frames[-1]}, "
+                    f"{dropped} of them without an estimate (dropped by a live run)")
+        evaluation = evaluate_trajectories(gt_poses, est_poses, align)
         summary = evaluation.summary()
+        if note:
+            summary["notes"] = [note, *summary.get("notes", [])]
         if args.plot:
             plot_evaluation(evaluation, args.plot, title=f"{args.est} vs {args.gt}")
             summary["plot"] = args.plot

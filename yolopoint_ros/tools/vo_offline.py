@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         progress = Progress(len(sequence), sys.stderr, enabled=not args.no_progress)
         for i in range(len(sequence)):
             result = vo.process(sequence.frame(i, stereo=stereo), None if gt_steps is None else gt_steps[i])
-            trajectory.write(result.T_world_cam)
+            trajectory.write(result.T_world_cam, result.stamp_s)
             results.append(_row(result))
             progress.update(i + 1)
         progress.close()
