@@ -29,5 +29,9 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q test
 
+# The main job on the embedded synthetic world: kitti_synth -> kitti_to_bag -> bag_player + vo_node -> kitti_eval.
+demo: $(STAMP)
+	$(BIN)/yolopoint_demo --out demo_out
+
 clean:
 	rm -rf $(VENV) build install log *.egg-info

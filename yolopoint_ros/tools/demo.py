@@ -24,6 +24,14 @@ CAMERA_TOPICS = (
 )
 
 
+def _config_file(name: str) -> Path:
+    """config/NAME from the source tree, or from share/yolopoint_ros/config of an installed package."""
+    for folder in (Path(__file__).resolve().parents[2] / "config", Path(sys.prefix) / "share" / "yolopoint_ros" / "config"):
+        if (folder / name).is_file():
+            return folder / name
+    raise FileNotFoundError(f"config/{name} not found beside the package nor under {sys.prefix}/share/yolopoint_ros")
+
+
 def _run(argv: list[str]) -> None:
     print("$ " + " ".join(argv), flush=True)
     subprocess.run(argv, check=True)
@@ -49,7 +57,8 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str) -> 
     remaps = [arg for name, topic in zip(NODE_INPUTS, CAMERA_TOPICS, strict=True) for arg in ("-r", f"{name}:={topic}")]
     node_cmd = [
         sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args",
-        "-p", "use_sim_time:=true", "-p", "mode:=stereo", "-p", f"frontend:={frontend}",
+        "--params-file", str(_config_file("vo.yaml")), "--params-file", str(_config_file("kitti.yaml")),
+        "-p", "use_sim_time:=true", "-p", f"frontend:={frontend}",
         "-p", f"trajectory_file:={trajectory}", *remaps,
     ]
     print("$ " + " ".join(node_cmd), flush=True)
@@ -86,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--scenario", default="urban", choices=("urban", "highway", "alongside"))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--rate", type=float, default=1.0, help="bag playback rate (live mode)")
+    parser.add_argument("--rate", type=float, default=0.5,
+                        help="bag playback rate (live mode; 0.5 lets a 2-core CPU process every frame)")
     parser.add_argument("--frontend", default="orb", help="frontend of the VO (orb until weights are bundled)")
     parser.add_argument("--offline", action="store_true", help="run vo_offline instead of bag_player + vo_node")
     args = parser.parse_args(argv)
