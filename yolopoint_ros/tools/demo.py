@@ -26,7 +26,8 @@ CAMERA_TOPICS = (
 
 def _config_file(name: str) -> Path:
     """config/NAME from the source tree, or from share/yolopoint_ros/config of an installed package."""
-    for folder in (Path(__file__).resolve().parents[2] / "config", Path(sys.prefix) / "share" / "yolopoint_ros" / "config"):
+    source_tree = Path(__file__).resolve().parents[2] / "config"
+    for folder in (source_tree, Path(sys.prefix) / "share" / "yolopoint_ros" / "config"):
         if (folder / name).is_file():
             return folder / name
     raise FileNotFoundError(f"config/{name} not found beside the package nor under {sys.prefix}/share/yolopoint_ros")
