@@ -17,7 +17,7 @@ $(STAMP): setup.py setup.cfg package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install --quiet -e ".[ros,test]"
+	$(BIN)/python -m pip install --quiet -e ".[ros,onnx,test]"
 	touch $(STAMP)
 
 install: $(STAMP)

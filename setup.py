@@ -43,6 +43,8 @@ setup(
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+        # ONNX Runtime runs the network about 1.8x faster than eager torch on CPU (bench/README.md).
+        "onnx": ["onnxruntime>=1.20", "onnx>=1.17"],
         # evo: an independent ATE/RPE implementation to cross-check ours; colcon: the package builds as ROS expects.
         "test": ["pytest>=8", "pytest-timeout", "ruff", "hypothesis", "pyyaml", "evo",
                  "colcon-core", "colcon-ros", "colcon-python-setup-py"],

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -15,7 +16,7 @@ from yolopoint_ros.features.preprocess import ImageTransform, frontend_encoding,
 from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 from yolopoint_ros.model import YOLOPoint, load_checkpoint
 from yolopoint_ros.model.checkpoint import IGNORED_CLASS
-from yolopoint_ros.model.optimize import prepare_network
+from yolopoint_ros.model.optimize import OnnxNetwork, prepare_network
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
@@ -31,6 +32,20 @@ def resolve_device(device: str | torch.device) -> torch.device:
     if resolved.type not in ("cpu", "cuda"):
         raise ConfigError(f"device {device!r} is not supported: use 'auto', 'cpu' or 'cuda'")
     return resolved
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int | None) -> Iterator[None]:
+    """torch's intra-op thread count set to `count` inside the block (None: left as it is)."""
+    if count is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 class YoloPointFrontend:
@@ -58,6 +73,10 @@ class YoloPointFrontend:
         if self.half:
             model.half()
         self.model = prepare_network(model, self.config.backend, self.device)
+        # With ONNX Runtime running the network on its own threads, torch's OpenMP threads in the pre- and
+        # post-processing fight them for the cores: one stereo pair took 868 ms with 2 torch threads and
+        # 115-174 ms with 1 on the loaded 2-core machine (bench/README.md).
+        self._torch_threads = 1 if isinstance(self.model, OnnxNetwork) else None
         kept = [i for i, n in enumerate(class_names) if n != IGNORED_CLASS]
         self.class_names: tuple[str, ...] = tuple(class_names[i] for i in kept)
         # Columns of the decoded predictions that NMS sees: box, objectness, then the kept classes only,
@@ -86,8 +105,11 @@ class YoloPointFrontend:
                 results[index] = features
         return results  # type: ignore[return-value]  (every slot is filled)
 
-    @torch.inference_mode()
     def _detect_batch(self, images: list[np.ndarray]) -> list[Features]:
+        with torch.inference_mode(), _torch_threads(self._torch_threads):
+            return self._run_batch(images)
+
+    def _run_batch(self, images: list[np.ndarray]) -> list[Features]:
         cfg = self.config
         encodings = [frontend_encoding(image) for image in images]
         x, transforms = preprocess_batch(images, encodings, cfg.resize_mode, self.device)

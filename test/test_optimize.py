@@ -1,0 +1,151 @@
+"""Inference backends (model/optimize.py) give the eager fp32 network's outputs, and the CPU NMS fast path is exact."""
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.errors import ConfigError
+from yolopoint_ros.features.postprocess import square_max
+from yolopoint_ros.features.preprocess import preprocess
+from yolopoint_ros.features.yolopoint import YoloPointFrontend
+from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+from yolopoint_ros.model import build_model
+from yolopoint_ros.model.optimize import (
+    ChannelsLast,
+    OnnxNetwork,
+    default_backend,
+    fuse_batchnorm,
+    onnx_available,
+    prepare_network,
+)
+
+BACKENDS = ["fused", "channels_last"] + (["onnx"] if onnx_available() else [])
+# Tolerances against eager fp32 (the promise of YoloPointConfig.backend). Measured on this model: semi and desc
+# differ by < 5e-6, decoded boxes (pixels) by < 1e-4; all 92 keypoints are found again at 0.0 px and descriptor
+# cosines are > 0.99999.
+NETWORK_ATOL = 1e-4
+KEYPOINT_PX = 0.5
+KEYPOINTS_FOUND = 0.99
+DESCRIPTOR_COSINE = 0.999
+
+
+@pytest.fixture(scope="module")
+def model():
+    """A random YOLOPoint-N with trained-looking BatchNorm statistics and a keypoint head that has peaks."""
+    torch.manual_seed(0)
+    model = build_model("n").eval()
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-0.2, 0.2)
+                module.running_var.uniform_(0.5, 2.0)
+                module.weight.uniform_(0.5, 1.5)
+                module.bias.uniform_(-0.2, 0.2)
+        model.model.ConvDet.weight.mul_(50.0)  # logits large enough that points pass the default threshold
+    return model
+
+
+@pytest.fixture(scope="module")
+def image():
+    rng = np.random.default_rng(3)
+    smooth = F.avg_pool2d(torch.from_numpy(rng.random((1, 1, 100, 330), np.float32)), 3, 1, 1)
+    return (smooth[0, 0].numpy() * 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def frontends(model, tmp_path_factory, monkeypatch_module):
+    monkeypatch_module.setenv("YOLOPOINT_WEIGHTS_DIR", str(tmp_path_factory.mktemp("cache")))
+    return {backend: YoloPointFrontend(model, KITTI_CLASSES, YoloPointConfig(backend=backend), device="cpu")
+            for backend in ["eager", *BACKENDS]}
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    with pytest.MonkeyPatch.context() as patch:
+        yield patch
+
+
+def test_fused_network_computes_the_same_function_and_leaves_the_original_alone(model, image):
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    fused = fuse_batchnorm(model)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+    x, _ = preprocess(image, "mono8")
+    with torch.inference_mode():
+        eager, folded = model(x), fused(x)
+    for key in ("semi", "desc"):
+        torch.testing.assert_close(folded[key], eager[key], atol=NETWORK_ATOL, rtol=1e-4)
+    torch.testing.assert_close(folded["objects"][0], eager["objects"][0], atol=NETWORK_ATOL, rtol=1e-4)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_every_backend_gives_eager_outputs_within_tolerance(frontends, image, backend):
+    x, _ = preprocess(image, "mono8")
+    with torch.inference_mode():
+        eager, other = frontends["eager"].model(x), frontends[backend].model(x)
+        for key in ("semi", "desc"):
+            torch.testing.assert_close(other[key].contiguous(), eager[key], atol=NETWORK_ATOL, rtol=1e-4)
+        torch.testing.assert_close(other["objects"][0], eager["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
+
+    (reference,), (features,) = frontends["eager"].detect([image]), frontends[backend].detect([image])
+    assert len(reference) >= 20  # the model has enough peaks for the comparison to mean something
+    distances = np.linalg.norm(reference.keypoints_px[:, None] - features.keypoints_px[None], axis=2)
+    nearest = distances.argmin(axis=1)
+    found = distances[np.arange(len(reference)), nearest] <= KEYPOINT_PX
+    assert found.mean() >= KEYPOINTS_FOUND
+    assert abs(len(features) - len(reference)) <= (1 - KEYPOINTS_FOUND) * len(reference)
+    cosines = np.sum(reference.descriptors[found] * features.descriptors[nearest[found]], axis=1)
+    assert cosines.min() >= DESCRIPTOR_COSINE
+
+
+def test_auto_backend_is_onnx_on_cpu_when_installed_else_fused(model):
+    cpu = torch.device("cpu")
+    assert default_backend(cpu) == ("onnx" if onnx_available() else "fused")
+    assert default_backend(torch.device("cuda")) == "fused"
+    assert isinstance(prepare_network(model, "channels_last", cpu), ChannelsLast)
+    assert prepare_network(model, "eager", cpu) is model
+    assert YoloPointConfig().backend == "auto"
+
+
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+def test_onnx_export_is_cached_by_weights_and_handles_other_sizes_and_batches(model, tmp_path):
+    OnnxNetwork(model, cache_dir=tmp_path)
+    (exported,) = tmp_path.glob("*.onnx")
+    stamp = exported.stat().st_mtime_ns
+    network = OnnxNetwork(model, cache_dir=tmp_path)
+    assert [p.stat().st_mtime_ns for p in tmp_path.glob("*.onnx")] == [stamp]  # reused, not exported again
+    x = torch.rand(2, 3, 64, 96)
+    with torch.inference_mode():
+        outputs, eager = network(x), model(x)
+    assert outputs["semi"].shape == (2, 65, 8, 12) and outputs["desc"].shape == (2, 64, 8, 12)
+    torch.testing.assert_close(outputs["objects"][0], eager["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
+
+
+def test_unknown_or_misplaced_backends_are_refused(model):
+    with pytest.raises(ConfigError, match="backend"):
+        YoloPointConfig(backend="tensorrt")
+    with pytest.raises(ConfigError, match="CPU only"):
+        prepare_network(model, "onnx", torch.device("cuda"))
+
+
+def test_cpu_square_max_equals_the_max_pool_definition():
+    rng = np.random.default_rng(0)
+    scores = torch.from_numpy(rng.random((2, 37, 53), np.float32))
+    scores[scores < 0.7] = 0.0
+    scores[0, 5:9, 10:30] = float("-inf")
+    radius = 4
+    k = 2 * radius + 1
+    expected = F.max_pool2d(scores[:, None], k, stride=1, padding=radius)[:, 0]
+    assert torch.equal(square_max(scores, radius), expected)
+    mask = scores > 0.95
+    assert torch.equal(square_max(mask, radius), F.max_pool2d(mask[:, None].float(), k, 1, radius)[:, 0] > 0)
+
+
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+def test_onnx_frontend_leaves_torch_thread_count_as_it_found_it(frontends, image):
+    threads = torch.get_num_threads()
+    frontends["onnx"].detect([image, image])
+    assert torch.get_num_threads() == threads

@@ -1,0 +1,190 @@
+"""Inference-only forms of a YOLOPoint network: BatchNorm folded into the convolutions, channels_last, ONNX Runtime.
+
+Each takes a trained YOLOPoint and returns a module x -> {semi, desc, objects} with its eval-mode outputs;
+the model handed in is never changed. Names of `BACKENDS` are in features/yolopoint_config.py (torch-free).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import importlib.util
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.errors import ConfigError
+from yolopoint_ros.model.blocks import Conv
+from yolopoint_ros.model.network import YOLOPoint
+from yolopoint_ros.model.weights import default_cache_dir
+
+ONNX_OUTPUTS = ("semi", "desc", "objects")
+ONNX_OPSET = 17
+
+
+def fold_batchnorm(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
+    """A Conv2d with bias computing bn(conv(x)) in eval mode: w' = w·γ/σ, b' = β + (b - μ)·γ/σ.
+
+    Folded in float32 (an fp16 σ would lose digits), then stored in the convolution's dtype.
+    """
+    scale = bn.weight.float() / torch.sqrt(bn.running_var.float() + bn.eps)
+    bias = conv.bias.float() if conv.bias is not None else torch.zeros_like(scale)
+    fused = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
+                      conv.dilation, conv.groups, bias=True, padding_mode=conv.padding_mode)
+    with torch.no_grad():
+        fused.weight.copy_(conv.weight.float() * scale.view(-1, 1, 1, 1))
+        fused.bias.copy_(bn.bias.float() + (bias - bn.running_mean.float()) * scale)
+    return fused.to(device=conv.weight.device, dtype=conv.weight.dtype)
+
+
+def fuse_batchnorm(model: YOLOPoint) -> YOLOPoint:
+    """An eval-mode copy of `model` whose Conv blocks have BatchNorm folded in (bn becomes Identity).
+
+    Module names and the forward function stay those of the network; only the copy changes, so the
+    original can still be trained or saved.
+    """
+    fused = copy.deepcopy(model).eval()
+    for module in fused.modules():
+        if isinstance(module, Conv) and isinstance(module.bn, nn.BatchNorm2d):
+            module.conv = fold_batchnorm(module.conv, module.bn)
+            module.bn = nn.Identity()
+    return fused
+
+
+class ChannelsLast(nn.Module):
+    """An eval-mode copy of the network in NHWC memory layout, fed NHWC inputs (fast on GPUs, slow on this CPU)."""
+
+    def __init__(self, model: YOLOPoint):
+        super().__init__()
+        self.network = copy.deepcopy(model).eval().to(memory_format=torch.channels_last)
+
+    @property
+    def descriptor_dim(self) -> int:
+        return self.network.descriptor_dim
+
+    @property
+    def num_classes(self) -> int:
+        return self.network.num_classes
+
+    def forward(self, x: torch.Tensor) -> dict:
+        return self.network(x.contiguous(memory_format=torch.channels_last))
+
+
+class OnnxNetwork(nn.Module):
+    """The BN-fused network exported to ONNX (dynamic batch, height and width) and run by ONNX Runtime on CPU.
+
+    Returns torch tensors like the torch model; `objects` is (decoded, []) as Detect's raw maps are not
+    exported. The export is cached under `cache_dir` by a hash of the weights, so a restart skips it.
+    `network` (the fused torch copy) is kept for its attributes and parameters only; it is not run.
+    """
+
+    def __init__(self, model: YOLOPoint, threads: int | None = None, cache_dir: str | os.PathLike | None = None):
+        super().__init__()
+        if not onnx_available():
+            raise ConfigError("backend 'onnx' needs onnxruntime and onnx: pip install onnxruntime onnx (the "
+                              "package's `onnx` extra), or use backend 'fused'")
+        import onnxruntime
+
+        self.network = fuse_batchnorm(model).cpu().float()
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = threads or torch.get_num_threads()
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # Idle ORT threads busy-wait by default: on a small CPU shared with DDS and OpenCV that steals the cores
+        # the rest of the VO step needs.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        try:
+            path = cached_onnx(self.network, Path(cache_dir) if cache_dir else default_cache_dir() / "onnx")
+            self.session = onnxruntime.InferenceSession(os.fspath(path), options,
+                                                        providers=["CPUExecutionProvider"])
+        except OSError:  # no writable cache (e.g. a read-only home): export for this process only
+            with tempfile.TemporaryDirectory() as tmp:
+                export_onnx(self.network, Path(tmp) / "yolopoint.onnx")
+                self.session = onnxruntime.InferenceSession(os.fspath(Path(tmp) / "yolopoint.onnx"), options,
+                                                            providers=["CPUExecutionProvider"])
+
+    @property
+    def descriptor_dim(self) -> int:
+        return self.network.descriptor_dim
+
+    @property
+    def num_classes(self) -> int:
+        return self.network.num_classes
+
+    def forward(self, x: torch.Tensor) -> dict:
+        semi, desc, decoded = self.session.run(None, {"image": x.detach().cpu().float().numpy()})
+        return {"semi": torch.from_numpy(semi), "desc": torch.from_numpy(desc),
+                "objects": (torch.from_numpy(decoded), [])}
+
+
+def cached_onnx(model: YOLOPoint, cache_dir: Path) -> Path:
+    """The ONNX file of `model` in `cache_dir`, exported (atomically) when absent; named by a weights hash."""
+    digest = hashlib.sha256(f"{torch.__version__} opset {ONNX_OPSET} {model.variant}".encode())
+    for name, tensor in model.state_dict().items():
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    target = cache_dir / f"yolopoint_{model.variant}_{digest.hexdigest()[:16]}.onnx"
+    if not target.is_file():
+        with atomic_path(target) as tmp:
+            export_onnx(model, tmp)
+    return target
+
+
+class _OnnxOutputs(nn.Module):
+    """The network with a tuple output (semi, desc, decoded boxes), which is what ONNX export needs."""
+
+    def __init__(self, model: YOLOPoint):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        outputs = self.model(x)
+        return outputs["semi"], outputs["desc"], outputs["objects"][0]
+
+
+def export_onnx(model: YOLOPoint, path: str | os.PathLike, height: int = 64, width: int = 128) -> None:
+    """Write `model` (eval mode, CPU fp32) as ONNX with dynamic batch/height/width; outputs ONNX_OUTPUTS.
+
+    The example size only sets what is traced (small is quicker); the graph takes any multiple of 32.
+    """
+    example = torch.zeros(1, 3, height, width)
+    axes = {"image": {0: "batch", 2: "height", 3: "width"}, "semi": {0: "batch", 2: "h8", 3: "w8"},
+            "desc": {0: "batch", 2: "h8", 3: "w8"}, "objects": {0: "batch", 1: "boxes"}}
+    # The TorchScript exporter (deprecated, still in torch 2.13) works offline; the dynamo one needs onnxscript.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(_OnnxOutputs(model.eval()), (example,), os.fspath(path), input_names=["image"],
+                          output_names=list(ONNX_OUTPUTS), dynamic_axes=axes, opset_version=ONNX_OPSET,
+                          dynamo=False)
+
+
+def onnx_available() -> bool:
+    """Whether the 'onnx' backend can run here (onnxruntime and onnx are installed)."""
+    return all(importlib.util.find_spec(name) is not None for name in ("onnxruntime", "onnx"))
+
+
+def default_backend(device: torch.device) -> str:
+    """The fastest correct backend measured (bench/README.md): onnx on CPU when installed, else fused."""
+    return "onnx" if device.type == "cpu" and onnx_available() else "fused"
+
+
+def prepare_network(model: YOLOPoint, backend: str, device: torch.device) -> nn.Module:
+    """The module that runs `model` (already on `device`, eval mode) with the named backend ('auto' resolved)."""
+    if backend == "auto":
+        backend = default_backend(device)
+    if backend == "eager":
+        return model
+    if backend == "fused":
+        return fuse_batchnorm(model)
+    if backend == "channels_last":
+        return ChannelsLast(model)
+    if backend == "onnx":
+        if device.type != "cpu":
+            raise ConfigError(f"backend 'onnx' runs on the CPU only, but device is {device}: use backend 'fused'")
+        return OnnxNetwork(model)
+    raise ConfigError(f"backend {backend!r} is unknown: use auto, eager, fused, channels_last or onnx")
