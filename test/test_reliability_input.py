@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import test_vo_node
@@ -320,6 +321,13 @@ def black() -> Image:
     return numpy_to_image(np.zeros_like(render(0.0, 0.0)), None, "mono8")
 
 
+def covered_lens() -> Image:
+    """A hand over the lens: the scene blurred away, dark, with sensor noise (seeded)."""
+    scene = cv2.GaussianBlur(render(0.0, 0.0).astype(np.float32), (0, 0), 25.0) * 0.15
+    noisy = scene + np.random.default_rng(7).normal(0.0, 1.5, scene.shape)
+    return numpy_to_image(np.clip(noisy, 0, 255).astype(np.uint8), None, "mono8")
+
+
 def drive(node: VoNodeProcess, frames: list) -> list:
     """Send (left, right, camera_z) frames one by one, each waited for; their odometry messages."""
     odometries = []
@@ -349,11 +357,12 @@ def covariance_trace(msg) -> float:
     return float(np.trace(np.array(msg.pose.covariance).reshape(6, 6)))
 
 
-def test_black_frames_are_lost_then_odometry_reinitialises_and_continues_from_the_last_pose(ros_client, node):
+@pytest.mark.parametrize("blind", [black, covered_lens], ids=["black_frames", "covered_lens"])
+def test_blind_frames_are_lost_then_odometry_reinitialises_and_continues_from_the_last_pose(ros_client, node, blind):
     assert reset(ros_client, node).success
     tracked = drive(node, [wall(0.0, STEP_M * i) for i in range(4)])
     since, lost_before = len(node.diagnostics.tables), node.diagnostics.count("frames_lost")
-    lost = drive(node, [(black(), black()), (black(), black())])
+    lost = drive(node, [(blind(), blind()), (blind(), blind())])
     wait_for_state(node, "lost", since)
     wait_for(lambda: node.diagnostics.count("frames_lost") >= lost_before + 2, what="frames_lost to count both")
     since = len(node.diagnostics.tables)
