@@ -57,8 +57,9 @@ def main(argv: list[str] | None = None) -> int:
             frames = associate_by_stamps(read_times(gt_times), read_times(est_times), len(gt_poses), len(est_poses))
             gt_poses = gt_poses[frames]
             dropped = int(frames[-1] - frames[0] + 1 - len(frames)) if len(frames) else 0
-            note = (f"poses paired with ground truth by stamp ({est_times.name}): frames {frames[0]}–{frames[-1]}, "
-                    f"{dropped} of them without an estimate (dropped by a live run)")
+            note = f"poses paired with ground truth by stamp ({est_times.name}): frames {frames[0]}–{frames[-1]}"
+            if dropped:
+                note += f", {dropped} of them without an estimate (dropped by a live run)"
         evaluation = evaluate_trajectories(gt_poses, est_poses, align)
         summary = evaluation.summary()
         if note:
