@@ -20,10 +20,10 @@ from yolopoint_ros.data.bag import (
     deserialize,
     image_msg,
     image_topic,
-    quaternion_xyzw,
 )
 from yolopoint_ros.data.kitti import KittiWriter
 from yolopoint_ros.errors import BagError
+from yolopoint_ros.geometry import quaternion_xyzw
 from yolopoint_ros.tools import kitti_to_bag
 
 # KITTI odometry sequence 00's calibration (P2/P3 are offset from camera 0, as in the dataset).

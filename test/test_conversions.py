@@ -9,6 +9,7 @@ from std_msgs.msg import Header
 
 from yolopoint_ros.errors import InputError
 from yolopoint_ros.features.base import Features
+from yolopoint_ros.geometry import quaternion_xyzw, rotation_vector
 from yolopoint_ros.ros.conversions import (
     R_BODY_CAM,
     cam_to_body,
@@ -21,8 +22,6 @@ from yolopoint_ros.ros.conversions import (
     pointcloud2_to_structured,
     pose_from_matrix,
     rotate_covariance,
-    rotation_to_quaternion,
-    rotation_vector,
     structured_to_pointcloud2,
 )
 
@@ -200,7 +199,7 @@ def test_camera_moving_forward_and_turning_left_is_rep103_plus_x_and_plus_yaw():
 def test_quaternion_and_rotation_vector_agree_with_the_rotation(axis, angle):
     axis = np.asarray(axis) / np.linalg.norm(axis)
     R = rotation_about(axis, angle)
-    qx, qy, qz, qw = rotation_to_quaternion(R)
+    qx, qy, qz, qw = quaternion_xyzw(R)
     np.testing.assert_allclose([qx, qy, qz], np.sin(angle / 2) * axis, atol=1e-9)
     assert qw == pytest.approx(np.cos(angle / 2), abs=1e-9)
     np.testing.assert_allclose(rotation_vector(R), angle * axis, atol=1e-6)

@@ -20,6 +20,7 @@ from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import Stores, get_typestore
 
 from yolopoint_ros.errors import BagError
+from yolopoint_ros.geometry import quaternion_xyzw
 from yolopoint_ros.vo.camera import Camera
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -116,28 +117,6 @@ def camera_info_msg(P: np.ndarray, width: int, height: int, stamp_ns: int, frame
         binning_y=0,
         roi=_RegionOfInterest(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
     )
-
-
-def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), w >= 0, of a 3×3 rotation (Shepperd's method: stable near 180°)."""
-    R = np.asarray(R, dtype=float)
-    trace = np.trace(R)
-    i = int(np.argmax([R[0, 0], R[1, 1], R[2, 2], trace]))
-    if i == 3:
-        w = np.sqrt(1.0 + trace) / 2.0
-        q = np.array(
-            [(R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w), w]
-        )
-    else:
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k]) * 2.0
-        q = np.zeros(4)
-        q[i] = s / 4.0
-        q[j] = (R[j, i] + R[i, j]) / s
-        q[k] = (R[k, i] + R[i, k]) / s
-        q[3] = (R[k, j] - R[j, k]) / s
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
 
 
 def odometry_msg(

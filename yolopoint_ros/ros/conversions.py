@@ -10,6 +10,7 @@ from std_msgs.msg import Header
 
 from yolopoint_ros.errors import InputError
 from yolopoint_ros.features.base import BOX_COLUMNS, Features
+from yolopoint_ros.geometry import quaternion_xyzw
 from yolopoint_ros.vo.camera import Camera
 
 # Channels per supported 8-bit encoding; the node hands mono as H×W and colour as H×W×3 BGR.
@@ -218,49 +219,14 @@ def cam_to_body(T_a_b: np.ndarray) -> np.ndarray:
     return T_body
 
 
-def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """3×3 rotation -> unit quaternion (x, y, z, w), w >= 0."""
-    # Shepperd's method: pick the largest diagonal term so the square root stays well conditioned.
-    trace = np.trace(R)
-    candidates = np.array([trace, R[0, 0], R[1, 1], R[2, 2]])
-    i = int(np.argmax(candidates))
-    if i == 0:
-        s = 2.0 * np.sqrt(1.0 + trace)
-        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
-    elif i == 1:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif i == 2:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
-
-
 def pose_from_matrix(T: np.ndarray) -> Pose:
     """4×4 transform -> geometry_msgs/Pose."""
     pose = Pose()
     pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
-    qx, qy, qz, qw = rotation_to_quaternion(T[:3, :3])
+    qx, qy, qz, qw = quaternion_xyzw(T[:3, :3])
     pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (
         float(qx), float(qy), float(qz), float(qw))
     return pose
-
-
-def rotation_vector(R: np.ndarray) -> np.ndarray:
-    """3×3 rotation -> axis * angle (rad)."""
-    cos_angle = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arccos(cos_angle)
-    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    sin_angle = np.sin(angle)
-    if sin_angle < 1e-9:
-        # Near 0 the axis term is 2θ·axis already; near π this first-order form is the best cheap guess.
-        return axis / 2.0
-    return axis * (angle / (2.0 * sin_angle))
 
 
 def rotate_covariance(covariance: np.ndarray, R: np.ndarray) -> np.ndarray:

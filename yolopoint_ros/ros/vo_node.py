@@ -29,6 +29,7 @@ from std_srvs.srv import Trigger
 
 from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, InputError, YolopointError
+from yolopoint_ros.geometry import rotation_vector
 from yolopoint_ros.ros.conversions import (
     R_BODY_CAM,
     SUPPORTED_ENCODINGS,
@@ -41,7 +42,6 @@ from yolopoint_ros.ros.conversions import (
     numpy_to_image,
     pose_from_matrix,
     rotate_covariance,
-    rotation_vector,
     stamp_to_seconds,
 )
 from yolopoint_ros.ros.debug_image import draw_debug_image

@@ -29,6 +29,7 @@ from yolopoint_ros.data.bag import (
 from yolopoint_ros.data.kitti import IMAGE_FOLDERS, KittiSequence
 from yolopoint_ros.data.poses import read_poses
 from yolopoint_ros.errors import BagError, DatasetError
+from yolopoint_ros.progress import ProgressBar
 
 CAMERA_SETS = {"gray": (0, 1), "color": (2, 3), "both": (0, 1, 2, 3)}
 
@@ -77,23 +78,6 @@ def ground_truth(sequence: KittiSequence, poses_path: Path | None) -> np.ndarray
     return poses[numbers]
 
 
-class Progress:
-    """A one-line progress bar on stderr, redrawn at most 4 times a second."""
-
-    def __init__(self, total: int, label: str):
-        self.total, self.label, self._drawn_at = total, label, 0.0
-
-    def update(self, done: int) -> None:
-        now = time.monotonic()
-        if done < self.total and now - self._drawn_at < 0.25:
-            return
-        self._drawn_at = now
-        filled = int(30 * done / self.total)
-        end = "\n" if done == self.total else ""
-        sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (30 - filled)}] {done}/{self.total}{end}")
-        sys.stderr.flush()
-
-
 def convert(
     sequence: KittiSequence,
     out: Path,
@@ -104,7 +88,7 @@ def convert(
     force: bool,
 ) -> dict[str, int]:
     """Write the bag atomically; returns messages written per topic."""
-    progress = Progress(len(sequence), f"kitti_to_bag {sequence.name}")
+    progress = ProgressBar(len(sequence), f"kitti_to_bag {sequence.name}", "frames")
     with atomic_path(out) as tmp:
         with BagWriter(tmp, storage) as writer:
             for i in range(len(sequence)):

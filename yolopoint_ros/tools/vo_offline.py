@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
-import time
 from collections import Counter
 from pathlib import Path
-from typing import TextIO
 
 import numpy as np
 
@@ -17,6 +15,7 @@ from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, DatasetError, YolopointError
 from yolopoint_ros.features.factory import DEFAULT_FRONTEND, FRONTENDS, make_frontend
+from yolopoint_ros.progress import ProgressBar
 from yolopoint_ros.vo.config import BOX_SOURCES, MODES, SCALE_SOURCES, VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import FrameResult
@@ -92,13 +91,12 @@ def run(args: argparse.Namespace) -> int:
 
     results = []
     with TrajectoryWriter(args.output) as trajectory:
-        progress = Progress(len(sequence), sys.stderr, enabled=not args.no_progress)
+        progress = ProgressBar(len(sequence), "vo_offline", "frames", enabled=not args.no_progress)
         for i in range(len(sequence)):
             result = vo.process(sequence.frame(i, stereo=stereo), None if gt_steps is None else gt_steps[i])
             trajectory.write(result.T_world_cam, result.stamp_s)
             results.append(_row(result))
             progress.update(i + 1)
-        progress.close()
     if args.timings:
         write_timings(args.timings, results)
     _print_summary(results, args.output)
@@ -128,31 +126,6 @@ def _print_summary(rows: list[dict], output: str) -> None:
     print(f"vo_offline: {len(rows)} frames -> {Path(output)}; states "
           + ", ".join(f"{state} {count}" for state, count in sorted(states.items()))
           + f"; per frame {np.median(total_ms):.1f} ms median, {np.percentile(total_ms, 95):.1f} ms p95")
-
-
-class Progress:
-    """A one-line progress bar on a stream, redrawn at most every 0.2 s."""
-
-    def __init__(self, total: int, stream: TextIO, enabled: bool = True, width: int = 30):
-        self.total, self.stream, self.enabled, self.width = total, stream, enabled, width
-        self._start = time.perf_counter()
-        self._last_draw = 0.0
-
-    def update(self, done: int) -> None:
-        now = time.perf_counter()
-        if not self.enabled or (now - self._last_draw < 0.2 and done < self.total):
-            return
-        self._last_draw = now
-        filled = int(self.width * done / max(self.total, 1))
-        rate = done / max(now - self._start, 1e-9)
-        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {done}/{self.total} frames "
-                          f"{rate:.1f} fps")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 if __name__ == "__main__":

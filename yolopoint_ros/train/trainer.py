@@ -8,18 +8,17 @@ from __future__ import annotations
 
 import csv
 import os
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
 
 import torch
 
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.errors import CheckpointError, ConfigError
 from yolopoint_ros.model import YOLOPoint, save_checkpoint
+from yolopoint_ros.progress import ProgressBar
 from yolopoint_ros.train.datasets import collate
 from yolopoint_ros.train.losses import (
     DEFAULT_DESCRIPTOR_LOSS,
@@ -106,24 +105,6 @@ class TrainConfig:
     args: dict = field(default_factory=dict)  # the command line, stored in every checkpoint
 
 
-class ProgressBar:
-    """One self-overwriting line on a terminal, a plain line every `every` steps otherwise."""
-
-    def __init__(self, total: int, every: int, stream: TextIO = sys.stderr):
-        self.total, self.every, self.stream = total, every, stream
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
-
-    def update(self, done: int, text: str) -> None:
-        if not (self.tty or done % self.every == 0 or done == self.total):
-            return
-        filled = int(30 * done / max(self.total, 1))
-        line = f"[{'#' * filled}{'.' * (30 - filled)}] {done}/{self.total} {text}"
-        self.stream.write(("\r" + line) if self.tty else line + "\n")
-        if self.tty and done == self.total:
-            self.stream.write("\n")
-        self.stream.flush()
-
-
 class Trainer:
     """Runs `task` on batches of `dataset` (items by global position) and keeps the run folder up to date."""
 
@@ -189,7 +170,7 @@ class Trainer:
         loader = torch.utils.data.DataLoader(
             self.dataset, batch_size=cfg.batch, sampler=range(self.step * cfg.batch, cfg.steps * cfg.batch),
             num_workers=cfg.workers, collate_fn=collate, drop_last=True)
-        progress = ProgressBar(cfg.steps, cfg.log_every)
+        progress = ProgressBar(cfg.steps, "train", "steps", every=cfg.log_every)
         started = time.perf_counter() - self.elapsed_s
         window: list[float] = []
         last: dict[str, float] = {}

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.camera import Camera
 from yolopoint_ros.vo.config import VOConfig
 
@@ -31,14 +32,6 @@ def transform_from_rvec(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3, 1))[0]
     T[:3, 3] = np.asarray(tvec, np.float64).reshape(3)
     return T
-
-
-def invert_transform(T: np.ndarray) -> np.ndarray:
-    R = T[:3, :3]
-    inverse = np.eye(4)
-    inverse[:3, :3] = R.T
-    inverse[:3, 3] = -R.T @ T[:3, 3]
-    return inverse
 
 
 def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera,

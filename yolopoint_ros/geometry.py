@@ -1,0 +1,40 @@
+"""Rigid-transform helpers shared by every layer: 4×4 inverse, rotation <-> quaternion / rotation vector."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def invert_transform(T: np.ndarray) -> np.ndarray:
+    """Inverse of a 4×4 rigid transform T_a_b, i.e. T_b_a."""
+    R = T[:3, :3]
+    inverse = np.eye(4)
+    inverse[:3, :3] = R.T
+    inverse[:3, 3] = -R.T @ T[:3, 3]
+    return inverse
+
+
+def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a 3×3 rotation (Shepperd's method: stable near 180°)."""
+    R = np.asarray(R, dtype=float)
+    trace = np.trace(R)
+    i = int(np.argmax([R[0, 0], R[1, 1], R[2, 2], trace]))
+    if i == 3:
+        w = np.sqrt(1.0 + trace) / 2.0
+        q = np.array([(R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w), w])
+    else:
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k]) * 2.0
+        q = np.zeros(4)
+        q[i] = s / 4.0
+        q[j] = (R[j, i] + R[i, j]) / s
+        q[k] = (R[k, i] + R[i, k]) / s
+        q[3] = (R[k, j] - R[j, k]) / s
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def rotation_vector(R: np.ndarray) -> np.ndarray:
+    """3×3 rotation -> axis · angle (rad)."""
+    return cv2.Rodrigues(np.asarray(R, dtype=np.float64))[0].reshape(3)
