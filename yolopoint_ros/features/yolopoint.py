@@ -16,22 +16,8 @@ from yolopoint_ros.features.preprocess import ImageTransform, frontend_encoding,
 from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 from yolopoint_ros.model import YOLOPoint, load_checkpoint
 from yolopoint_ros.model.checkpoint import IGNORED_CLASS
+from yolopoint_ros.model.device import resolve_device
 from yolopoint_ros.model.optimize import OnnxNetwork, prepare_network
-
-
-def resolve_device(device: str | torch.device) -> torch.device:
-    """'auto' -> CUDA when available, else CPU; an unavailable or unknown device is a ConfigError."""
-    if str(device) == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        resolved = torch.device(device)
-    except (RuntimeError, TypeError) as exc:
-        raise ConfigError(f"device {device!r} is not a torch device: use 'auto', 'cpu' or 'cuda'") from exc
-    if resolved.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"device {device!r} was asked for but CUDA is not available: use 'auto' or 'cpu'")
-    if resolved.type not in ("cpu", "cuda"):
-        raise ConfigError(f"device {device!r} is not supported: use 'auto', 'cpu' or 'cuda'")
-    return resolved
 
 
 @contextlib.contextmanager

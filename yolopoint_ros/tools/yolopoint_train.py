@@ -20,11 +20,12 @@ import torch
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import CheckpointError, ConfigError, YolopointError
 from yolopoint_ros.model import VARIANTS, YOLOPoint, build_model, load_checkpoint
+from yolopoint_ros.model.device import resolve_device
 from yolopoint_ros.train.datasets import FolderSource, KittiSource, PairDataset
 from yolopoint_ros.train.export import ExportConfig, export_folder
 from yolopoint_ros.train.losses import DescriptorLossConfig
 from yolopoint_ros.train.shapes import ShapesDataset
-from yolopoint_ros.train.trainer import JointTask, ShapesTask, TrainConfig, Trainer, resolve_device
+from yolopoint_ros.train.trainer import JointTask, ShapesTask, TrainConfig, Trainer
 
 DETECT_PREFIX = "model.Detect."
 

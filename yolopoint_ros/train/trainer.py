@@ -18,6 +18,7 @@ import torch
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.errors import CheckpointError, ConfigError
 from yolopoint_ros.model import YOLOPoint, save_checkpoint
+from yolopoint_ros.model.device import resolve_device
 from yolopoint_ros.progress import ProgressBar
 from yolopoint_ros.train.datasets import collate
 from yolopoint_ros.train.losses import (
@@ -30,17 +31,6 @@ from yolopoint_ros.train.losses import (
 
 # Modules trained by `joint` while the rest is frozen (new-class fine-tuning): the object head only.
 HEAD_MODULES = ("Detect",)
-
-
-def resolve_device(name: str) -> torch.device:
-    """'auto' -> cuda when available, else cpu; 'cuda' without a GPU is refused."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"--device {name}: no CUDA device is visible; use --device cpu or auto")
-    if name != "cpu" and not name.startswith("cuda"):
-        raise ConfigError(f"--device {name!r}: use auto, cpu, cuda or cuda:N")
-    return torch.device(name)
 
 
 # ------------------------------------------------------------------------------------------------ tasks
