@@ -23,12 +23,12 @@ from yolopoint_ros.eval.hpatches import (
     nn_average_precision,
     repeatability,
     resize_pair,
-    warp_points,
     with_protocol_settings,
 )
 from yolopoint_ros.eval.hpatches_synth import make_hpatches_like
 from yolopoint_ros.features.base import Features
 from yolopoint_ros.features.factory import make_frontend
+from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.tools.hpatches_eval import main
 
 SMALL_HW = (240, 320)

@@ -11,11 +11,12 @@ import torch
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiWriter, ObjectLabel
 from yolopoint_ros.features.postprocess import keypoint_heatmap
+from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.model import build_model, load_checkpoint
 from yolopoint_ros.tools.yolopoint_train import main
 from yolopoint_ros.train.datasets import Sample, collate, mosaic, read_yolo_labels
 from yolopoint_ros.train.export import ExportConfig, adapted_heatmap
-from yolopoint_ros.train.homographies import sample_homography, valid_mask, warp_image, warp_points
+from yolopoint_ros.train.homographies import sample_homography, valid_mask, warp_image
 from yolopoint_ros.train.shapes import PRIMITIVES, ShapesDataset, render_shapes
 from yolopoint_ros.train.trainer import ShapesTask, TrainConfig, Trainer
 

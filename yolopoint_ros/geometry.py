@@ -1,4 +1,4 @@
-"""Rigid-transform helpers shared by every layer: 4×4 inverse, rotation <-> quaternion / rotation vector."""
+"""Geometry shared by every layer: 4×4 inverse, rotation <-> quaternion / rotation vector, homography warps."""
 
 from __future__ import annotations
 
@@ -38,3 +38,19 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
 def rotation_vector(R: np.ndarray) -> np.ndarray:
     """3×3 rotation -> axis · angle (rad)."""
     return cv2.Rodrigues(np.asarray(R, dtype=np.float64))[0].reshape(3)
+
+
+def warp_points(points_px, H):
+    """N×2 (u, v) points (numpy or torch, any leading batch dims matching H's) -> their images under H."""
+    def h(r: int, c: int):
+        return H[..., r, c][..., None]
+
+    u, v = points_px[..., 0], points_px[..., 1]
+    w = h(2, 0) * u + h(2, 1) * v + h(2, 2)
+    x = (h(0, 0) * u + h(0, 1) * v + h(0, 2)) / w
+    y = (h(1, 0) * u + h(1, 1) * v + h(1, 2)) / w
+    if isinstance(points_px, np.ndarray):
+        return np.stack((x, y), axis=-1)
+    import torch  # only torch callers get here; the ROS and data layers do not need torch for geometry
+
+    return torch.stack((x, y), dim=-1)

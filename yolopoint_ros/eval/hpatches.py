@@ -17,6 +17,7 @@ import numpy as np
 
 from yolopoint_ros.errors import DatasetError
 from yolopoint_ros.features.base import Features, Frontend
+from yolopoint_ros.geometry import warp_points
 
 IMAGES_PER_SEQUENCE = 6
 SPLITS = {"i": "illumination", "v": "viewpoint"}
@@ -105,14 +106,6 @@ def resize_pair(image_a: np.ndarray, image_b: np.ndarray, H_b_a: np.ndarray, sha
     H = scaling(image_b) @ H_b_a @ np.linalg.inv(scaling(image_a))
     resize = [cv2.resize(im, (width, height), interpolation=cv2.INTER_AREA) for im in (image_a, image_b)]
     return resize[0], resize[1], H / H[2, 2]
-
-
-def warp_points(points_px: np.ndarray, H: np.ndarray) -> np.ndarray:
-    """N×2 (u, v) pixels mapped by the 3×3 homography H."""
-    if len(points_px) == 0:
-        return np.zeros((0, 2))
-    homogeneous = np.column_stack((points_px, np.ones(len(points_px)))) @ H.T
-    return homogeneous[:, :2] / homogeneous[:, 2:]
 
 
 def inside(points_px: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:

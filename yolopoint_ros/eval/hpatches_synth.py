@@ -13,7 +13,8 @@ import numpy as np
 
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.errors import ConfigError, DatasetError
-from yolopoint_ros.eval.hpatches import IMAGES_PER_SEQUENCE, inside, warp_points
+from yolopoint_ros.eval.hpatches import IMAGES_PER_SEQUENCE, inside
+from yolopoint_ros.geometry import warp_points
 
 # Image 1 is the centre of a canvas CANVAS_SCALE times its size, so a warped view still has content everywhere.
 CANVAS_SCALE = 2

@@ -18,6 +18,7 @@ import torch
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.errors import DatasetError
+from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.train.homographies import (
     DEFAULT_HOMOGRAPHY,
     HomographyConfig,
@@ -25,7 +26,6 @@ from yolopoint_ros.train.homographies import (
     sample_homography,
     valid_mask,
     warp_image,
-    warp_points,
 )
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm")

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import torch
 
 
 @dataclass(frozen=True)
@@ -64,20 +63,6 @@ def sample_homography(rng: np.random.Generator, height: int, width: int,
     source = (patch * size).astype(np.float32)
     target = (np.array([[0, 0], [0, 1], [1, 1], [1, 0]]) * size).astype(np.float32)
     return cv2.getPerspectiveTransform(source, target).astype(np.float64)
-
-
-def warp_points(points_px, H):
-    """N×2 (u, v) points (numpy or torch, any leading batch dims matching H's) -> their images under H."""
-    def h(r: int, c: int):
-        return H[..., r, c][..., None]
-
-    u, v = points_px[..., 0], points_px[..., 1]
-    w = h(2, 0) * u + h(2, 1) * v + h(2, 2)
-    x = (h(0, 0) * u + h(0, 1) * v + h(0, 2)) / w
-    y = (h(1, 0) * u + h(1, 1) * v + h(1, 2)) / w
-    if isinstance(points_px, torch.Tensor):
-        return torch.stack((x, y), dim=-1)
-    return np.stack((x, y), axis=-1)
 
 
 def inside(points_px: np.ndarray, height: int, width: int) -> np.ndarray:

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 
 from yolopoint_ros.features.postprocess import CELL, sample_descriptors
-from yolopoint_ros.train.homographies import warp_points
+from yolopoint_ros.geometry import warp_points
 
 # --------------------------------------------------------------------------------------------- detector
 

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import torch
 
+from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.train.datasets import image_to_tensor, keypoint_map, photometric_augment
 from yolopoint_ros.train.homographies import (
     DEFAULT_HOMOGRAPHY,
@@ -20,7 +21,6 @@ from yolopoint_ros.train.homographies import (
     sample_homography,
     valid_mask,
     warp_image,
-    warp_points,
 )
 
 PRIMITIVES = ("lines", "polygon", "star", "checkerboard", "cube", "ellipses", "stripes", "gaussian_noise")
