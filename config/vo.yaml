@@ -73,3 +73,27 @@ yolopoint_vo:
     reference_inliers: 200
     # covariance factor when LOST
     lost_covariance_scale: 10000.0
+    # Settings of the yolopoint frontend (defaults: the official KITTI inference config)
+    yolopoint:
+      # keypoint heatmap probability to keep a point
+      detection_threshold: 0.12
+      # keypoint NMS radius (px)
+      nms_radius: 8
+      # points this close to the border are dropped (px)
+      remove_borders: 4
+      # best points kept per image; -1 keeps all
+      max_keypoints: -1
+      # objectness x class score to keep a box
+      conf_thres_box: 0.4
+      # box NMS IoU threshold
+      iou_thres_box: 0.45
+      # box NMS across classes
+      agnostic_nms: true
+      # boxes kept per image
+      max_det: 1000
+      # crop (official centre crop to multiples of 32) or pad
+      resize_mode: "crop"
+      # half-precision network on CUDA
+      fp16: false
+      # how the network runs: auto, eager, fused, channels_last or onnx (auto = the fastest measured)
+      backend: "auto"

@@ -397,11 +397,16 @@ def test_read_only_and_out_of_range_changes_are_refused_and_odom_frame_changes(c
     assert stereo.send_and_wait(stamps(), 0.0).header.frame_id == "map"
 
 
-def test_bad_parameter_value_stops_the_node_with_a_message_naming_it():
-    result = subprocess.run([sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args", "-p",
-                             "frontend:=surf"], capture_output=True, text=True, timeout=60, env=dict(os.environ))
+@pytest.mark.parametrize("param,message", [
+    ("frontend:=surf", "frontend='surf' is not one of orb, sift, yolopoint"),
+    ("yolopoint.detection_threshold:=1.5", "yolopoint.detection_threshold out of range Min: 0.0, Max: 1.0"),
+    ("yolopoint.backend:=tensorrt", "yolopoint.backend='tensorrt' is not one of auto, eager"),
+])
+def test_bad_parameter_value_stops_the_node_with_a_message_naming_it(param, message):
+    result = subprocess.run([sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args", "-p", param],
+                            capture_output=True, text=True, timeout=60, env=dict(os.environ))
     assert result.returncode == 2
-    assert "frontend='surf' is not one of orb, sift, yolopoint" in result.stderr
+    assert message in result.stderr
 
 
 def test_help_lists_every_parameter_without_starting_ros(capsys):
@@ -410,14 +415,22 @@ def test_help_lists_every_parameter_without_starting_ros(capsys):
     assert all(spec.name in text for spec in ALL_PARAMS) and "class_names" in text
 
 
+def flatten(params: dict, prefix: str = "") -> dict:
+    """Nested YAML sections are parameter namespaces, as ROS reads them: {'a': {'b': 1}} -> {'a.b': 1}."""
+    flat = {}
+    for key, value in params.items():
+        flat.update(flatten(value, f"{prefix}{key}.") if isinstance(value, dict) else {prefix + key: value})
+    return flat
+
+
 def test_vo_yaml_holds_every_parameter_with_its_default():
     import yaml
 
-    values = yaml.safe_load((CONFIG / "vo.yaml").read_text())["yolopoint_vo"]["ros__parameters"]
+    values = flatten(yaml.safe_load((CONFIG / "vo.yaml").read_text())["yolopoint_vo"]["ros__parameters"])
     defaults = {spec.name: list(spec.default) if isinstance(spec.default, tuple) else spec.default
                 for spec in ALL_PARAMS}
     assert values == defaults
-    kitti = yaml.safe_load((CONFIG / "kitti.yaml").read_text())["yolopoint_vo"]["ros__parameters"]
+    kitti = flatten(yaml.safe_load((CONFIG / "kitti.yaml").read_text())["yolopoint_vo"]["ros__parameters"])
     assert kitti["mode"] == "stereo" and set(kitti) <= set(defaults)
 
 

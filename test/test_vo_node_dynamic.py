@@ -71,7 +71,8 @@ def test_keypoints_inside_dynamic_boxes_are_absent_from_the_published_keypoints(
     executor = SingleThreadedExecutor()
     executor.add_node(client)
     node = VoNodeProcess(client, "dynamic", tmp_path / "node.log",
-                         ["frontend:=yolopoint", f"weights:={weights}", "device:=cpu", "mode:=mono"])
+                         ["frontend:=yolopoint", f"weights:={weights}", "device:=cpu", "mode:=mono",
+                          "yolopoint.backend:=eager"])
     try:
         wait_for(lambda: executor.spin_once(timeout_sec=0.1) or
                  (node.publishers["image"].get_subscription_count() > 0
@@ -90,8 +91,8 @@ def test_keypoints_inside_dynamic_boxes_are_absent_from_the_published_keypoints(
         published = np.stack([keypoints["u"], keypoints["v"]], axis=1)
         assert len(published) > 0
         assert not keypoints_in_boxes(published, boxes, MARGIN_PX).any()
-        # Everything outside the boxes is kept (backends agree to within a few threshold-edge points).
-        assert abs(len(published) - int((~inside_offline).sum())) <= max(3, 0.02 * len(published))
+        # Everything outside the boxes is kept: the node ran the same (eager) network as `offline`.
+        assert len(published) == int((~inside_offline).sum())
     finally:
         assert node.stop() == 0, node.log_text()[-3000:]
         client.destroy_node()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
 from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.base import Frontend
@@ -12,8 +13,9 @@ DEFAULT_FRONTEND = "orb"  # until weights are bundled with the package
 
 
 def make_frontend(name: str, weights: str | os.PathLike | None = None, device: str = "auto",
-                  num_features: int = 2000) -> Frontend:
-    """The named frontend; 'yolopoint' needs a checkpoint path, the classical ones take num_features."""
+                  num_features: int = 2000, yolopoint_settings: Mapping[str, object] | None = None) -> Frontend:
+    """The named frontend; 'yolopoint' needs a checkpoint path (and takes YoloPointConfig overrides), the
+    classical ones take num_features."""
     if name == "orb":
         from yolopoint_ros.features.classical import OrbFrontend
 
@@ -30,6 +32,8 @@ def make_frontend(name: str, weights: str | os.PathLike | None = None, device: s
             )
         # Imported here so the classical frontends work without loading torch.
         from yolopoint_ros.features.yolopoint import YoloPointFrontend
+        from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 
-        return YoloPointFrontend.from_weights(weights, device=device)
+        return YoloPointFrontend.from_weights(weights, device=device,
+                                              config=YoloPointConfig().merged(yolopoint_settings))
     raise ConfigError(f"unknown frontend {name!r}: use one of {', '.join(FRONTENDS)}")

@@ -5,11 +5,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from yolopoint_ros.features.yolopoint_config import BACKENDS, RESIZE_MODES, YoloPointConfig
 from yolopoint_ros.vo.config import VOConfig
 
 ParamValue = bool | int | float | str | tuple[str, ...]
 
 _VO_DEFAULTS = {f.name: f.default for f in dataclasses.fields(VOConfig)}
+_YOLOPOINT_DEFAULTS = {f.name: f.default for f in dataclasses.fields(YoloPointConfig)}
+YOLOPOINT_PREFIX = "yolopoint."  # the frontend's settings, a parameter namespace (`yolopoint:` in YAML)
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,33 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("lost_covariance_scale", "covariance factor when LOST", 1.0, 1.0e12),
 )
 
-ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + VO_PARAMS
+def _yolopoint(name: str, description: str, low: float | None = None, high: float | None = None,
+               choices: tuple[str, ...] = ()) -> ParamSpec:
+    """A read-only `yolopoint.<name>` parameter that maps onto YoloPointConfig.<name>."""
+    return ParamSpec(YOLOPOINT_PREFIX + name, _YOLOPOINT_DEFAULTS[name], description, True, low, high, choices)
+
+
+YOLOPOINT_PARAMS: tuple[ParamSpec, ...] = (
+    _yolopoint("detection_threshold", "yolopoint: keypoint heatmap probability to keep a point", 0.0, 1.0),
+    _yolopoint("nms_radius", "yolopoint: keypoint NMS radius (px)", 0, 64),
+    _yolopoint("remove_borders", "yolopoint: points this close to the border are dropped (px)", 0, 256),
+    _yolopoint("max_keypoints", "yolopoint: best points kept per image; -1 keeps all", -1, 100000),
+    _yolopoint("conf_thres_box", "yolopoint: objectness x class score to keep a box", 0.0, 1.0),
+    _yolopoint("iou_thres_box", "yolopoint: box NMS IoU threshold", 0.0, 1.0),
+    _yolopoint("agnostic_nms", "yolopoint: box NMS across classes"),
+    _yolopoint("max_det", "yolopoint: boxes kept per image", 1, 100000),
+    _yolopoint("resize_mode", "yolopoint: crop (official centre crop to multiples of 32) or pad",
+               choices=RESIZE_MODES),
+    _yolopoint("fp16", "yolopoint: half-precision network on CUDA"),
+    _yolopoint("backend", "yolopoint: how the network runs; auto = the fastest measured", choices=BACKENDS),
+)
+
+ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + VO_PARAMS + YOLOPOINT_PARAMS
+
+
+def yolopoint_settings_from(values: dict[str, ParamValue]) -> dict[str, ParamValue]:
+    """The YoloPointConfig overrides held by the node's `yolopoint.*` parameters."""
+    return {spec.name.removeprefix(YOLOPOINT_PREFIX): values[spec.name] for spec in YOLOPOINT_PARAMS}
 
 CLASS_NAMES_DESCRIPTION = "class names of ~/detections class_id (index), from the frontend; read-only"
 

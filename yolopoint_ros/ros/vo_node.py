@@ -46,7 +46,14 @@ from yolopoint_ros.ros.conversions import (
 )
 from yolopoint_ros.ros.debug_image import draw_debug_image
 from yolopoint_ros.ros.diagnostics import PipelineStats
-from yolopoint_ros.ros.parameters import ALL_PARAMS, CLASS_NAMES_DESCRIPTION, ParamSpec, help_text, vo_config_from
+from yolopoint_ros.ros.parameters import (
+    ALL_PARAMS,
+    CLASS_NAMES_DESCRIPTION,
+    ParamSpec,
+    help_text,
+    vo_config_from,
+    yolopoint_settings_from,
+)
 from yolopoint_ros.ros.stereo_sync import StereoPairer
 from yolopoint_ros.vo.camera import Camera
 from yolopoint_ros.vo.odometry import VisualOdometry
@@ -95,7 +102,7 @@ class VoNode(Node):
         from yolopoint_ros.features.factory import make_frontend  # the frontend may pull in torch
         try:
             self._frontend = make_frontend(values["frontend"], values["weights"] or None, values["device"],
-                                           values["num_features"])
+                                           values["num_features"], yolopoint_settings_from(values))
         except ConfigError as exc:
             raise ConfigError(f"parameters frontend={values['frontend']!r}, weights={values['weights']!r}: {exc} "
                               "(node parameter: -p weights:=PATH)") from exc
