@@ -16,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+from yolopoint_ros.features.factory import DEFAULT_FRONTEND, FRONTENDS
+
 # The node's inputs and the kitti2bag-style topics that kitti_to_bag writes for them.
 NODE_INPUTS = ("image", "camera_info", "right/image", "right/camera_info")
 CAMERA_TOPICS = (
@@ -49,7 +51,7 @@ def _ros_env() -> dict[str, str]:
     return env
 
 
-def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str) -> Path:
+def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, weights: str) -> Path:
     bag = out / "bag"
     _run([*_tool("kitti_to_bag"), str(seq_dir), str(bag), "--cameras", "gray", "--force"])
     trajectory = out / "trajectory_live.txt"
@@ -59,7 +61,7 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str) -> 
     node_cmd = [
         sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args",
         "--params-file", str(_config_file("vo.yaml")), "--params-file", str(_config_file("kitti.yaml")),
-        "-p", "use_sim_time:=true", "-p", f"frontend:={frontend}",
+        "-p", "use_sim_time:=true", "-p", f"frontend:={frontend}", *(["-p", f"weights:={weights}"] if weights else []),
         "-p", f"trajectory_file:={trajectory}", *remaps,
     ]
     print("$ " + " ".join(node_cmd), flush=True)
@@ -69,7 +71,14 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str) -> 
         player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
                       "--topics", *CAMERA_TOPICS, "--wait-for-subscribers"]
         print("$ " + " ".join(player_cmd), flush=True)
-        subprocess.run(player_cmd, env=env, check=True, timeout=600)
+        player = subprocess.Popen(player_cmd, env=env)
+        while player.poll() is None:  # a node that fails to start would leave the player waiting forever
+            if node.poll() is not None:
+                player.kill()
+                raise SystemExit(f"yolopoint_demo: vo_node exited with code {node.returncode}; see its log above")
+            time.sleep(0.5)
+        if player.returncode != 0:
+            raise SystemExit(f"yolopoint_demo: bag_player exited with code {player.returncode}")
         _wait_for_lines(trajectory, frames, timeout_s=30.0)
     finally:
         node.send_signal(signal.SIGINT)
@@ -96,9 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--scenario", default="urban", choices=("urban", "highway", "alongside"))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--size", default="1241x376", help="image size WxH of the synthetic world")
     parser.add_argument("--rate", type=float, default=0.5,
                         help="bag playback rate (live mode; 0.5 lets a 2-core CPU process every frame)")
-    parser.add_argument("--frontend", default="orb", help="frontend of the VO (orb until weights are bundled)")
+    parser.add_argument("--frontend", default=DEFAULT_FRONTEND, choices=FRONTENDS,
+                        help=f"frontend of the VO (default {DEFAULT_FRONTEND} until YOLOPoint weights are bundled)")
+    parser.add_argument("--weights", default="", help="YOLOPoint checkpoint, for --frontend yolopoint")
     parser.add_argument("--offline", action="store_true", help="run vo_offline instead of bag_player + vo_node")
     args = parser.parse_args(argv)
 
@@ -106,13 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     world = out / "kitti"
     seq_dir = world / "sequences" / "00"
     _run([*_tool("kitti_synth"), str(world), "--sequence", "00", "--frames", str(args.frames),
-          "--seed", str(args.seed), "--scenario", args.scenario])
+          "--seed", str(args.seed), "--scenario", args.scenario, "--size", args.size])
     if args.offline:
         trajectory = out / "trajectory_offline.txt"
-        _run([*_tool("vo_offline"), str(seq_dir), "--output", str(trajectory), "--frontend", args.frontend,
+        weights = ["--weights", args.weights] if args.weights else []
+        _run([*_tool("vo_offline"), str(seq_dir), "--output", str(trajectory), "--frontend", args.frontend, *weights,
               "--timings", str(out / "timings.csv")])
     else:
-        trajectory = _live(seq_dir, out, args.frames, args.rate, args.frontend)
+        trajectory = _live(seq_dir, out, args.frames, args.rate, args.frontend, args.weights)
     plot = out / "trajectory.png"
     _run([*_tool("kitti_eval"), "--gt", str(world / "poses" / "00.txt"), "--est", str(trajectory),
           "--plot", str(plot)])

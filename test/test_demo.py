@@ -1,0 +1,23 @@
+"""`yolopoint_demo` (what `make demo` runs) goes through the whole live chain on a short, small sequence."""
+
+import json
+import subprocess
+import sys
+
+from PIL import Image
+
+from yolopoint_ros.data.poses import read_poses
+
+
+def test_live_demo_runs_the_chain_and_prints_metrics_and_the_plot(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "yolopoint_ros.tools.demo", "--out", str(tmp_path), "--frames", "20",
+                             "--size", "620x188", "--rate", "0.5"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    out = result.stdout
+    assert "bag_player: published 80 messages" in out  # 20 frames × (2 images + 2 camera_info)
+    assert "t_rel" in out and "ate_rmse" in out
+    paths = json.loads(out.strip().splitlines()[-2])
+    poses = read_poses(paths["trajectory"])
+    assert 10 <= len(poses) <= 20  # the node may drop a few frames on a loaded machine; they are counted
+    with Image.open(paths["plot"]) as plot:
+        assert plot.size[0] > 800
