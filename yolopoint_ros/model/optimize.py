@@ -56,12 +56,10 @@ def fuse_batchnorm(model: YOLOPoint) -> YOLOPoint:
     return fused
 
 
-class ChannelsLast(nn.Module):
-    """An eval-mode copy of the network in NHWC memory layout, fed NHWC inputs (fast on GPUs, slow on this CPU)."""
+class _NetworkWrapper(nn.Module):
+    """A backend around a YOLOPoint copy in `network`: it answers for the network's attributes."""
 
-    def __init__(self, model: YOLOPoint):
-        super().__init__()
-        self.network = copy.deepcopy(model).eval().to(memory_format=torch.channels_last)
+    network: YOLOPoint
 
     @property
     def descriptor_dim(self) -> int:
@@ -71,11 +69,19 @@ class ChannelsLast(nn.Module):
     def num_classes(self) -> int:
         return self.network.num_classes
 
+
+class ChannelsLast(_NetworkWrapper):
+    """An eval-mode copy of the network in NHWC memory layout, fed NHWC inputs (fast on GPUs, slow on this CPU)."""
+
+    def __init__(self, model: YOLOPoint):
+        super().__init__()
+        self.network = copy.deepcopy(model).eval().to(memory_format=torch.channels_last)
+
     def forward(self, x: torch.Tensor) -> dict:
         return self.network(x.contiguous(memory_format=torch.channels_last))
 
 
-class OnnxNetwork(nn.Module):
+class OnnxNetwork(_NetworkWrapper):
     """The BN-fused network exported to ONNX (dynamic batch, height and width) and run by ONNX Runtime on CPU.
 
     Returns torch tensors like the torch model; `objects` is (decoded, []) as Detect's raw maps are not
@@ -107,14 +113,6 @@ class OnnxNetwork(nn.Module):
                 export_onnx(self.network, Path(tmp) / "yolopoint.onnx")
                 self.session = onnxruntime.InferenceSession(os.fspath(Path(tmp) / "yolopoint.onnx"), options,
                                                             providers=["CPUExecutionProvider"])
-
-    @property
-    def descriptor_dim(self) -> int:
-        return self.network.descriptor_dim
-
-    @property
-    def num_classes(self) -> int:
-        return self.network.num_classes
 
     def forward(self, x: torch.Tensor) -> dict:
         semi, desc, decoded = self.session.run(None, {"image": x.detach().cpu().float().numpy()})
