@@ -101,6 +101,7 @@ def test_sigkill_of_kitti_to_bag_mid_write_leaves_no_bag_at_the_target(tmp_path)
     assert rerun.returncode == 0, rerun.stderr
     with BagReader(out) as reader:
         assert reader.topics["/kitti/camera_gray_left/image_raw"].message_count == 20
+    assert not list(tmp_path.glob(".out.bag.*.partial"))  # the killed writer's leftover is cleaned up
 
 
 def test_truncated_bag_player_publishes_every_readable_message_then_fails_naming_the_bag(tmp_path):

@@ -11,18 +11,39 @@ from pathlib import Path
 
 
 @contextlib.contextmanager
-def atomic_path(target: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
+def atomic_path(target: str | os.PathLike, suffix: str = "", clean_stale: bool = False) -> Iterator[Path]:
     """Yield a temporary path next to `target`; on success it is renamed to `target`, on error removed.
 
     Works for files and for folders (a rosbag2 is a folder): whatever the caller creates at the yielded
-    path replaces `target` in one rename.
+    path replaces `target` in one rename. The temporary folder's name holds the writer's pid: with
+    clean_stale, leftovers of a killed writer (SIGKILL skips every clean-up) are removed first. It costs a
+    scan of the folder, so it is meant for big, long writes (bags, downloads), not for every small file.
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent))
+    if clean_stale:
+        _remove_stale_partials(target)
+    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".partial", dir=target.parent))
     tmp = tmp_dir / (target.name + suffix)
     try:
         yield tmp
         os.replace(tmp, target)
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
+
+
+def _remove_stale_partials(target: Path) -> None:
+    for leftover in target.parent.glob(f".{target.name}.*.partial"):
+        pid = leftover.name[len(target.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True

@@ -48,7 +48,7 @@ def fetch_weights(name: str, url: str | None = None, cache_dir: str | os.PathLik
     target = Path(cache_dir or default_cache_dir()) / f"{name}.pth.tar"
     if target.is_file():
         return target
-    with atomic_path(target) as tmp:
+    with atomic_path(target, clean_stale=True) as tmp:
         _download(url, tmp, timeout_s)
         if sha256 is not None:
             digest = hashlib.sha256(tmp.read_bytes()).hexdigest()

@@ -89,7 +89,7 @@ def convert(
 ) -> dict[str, int]:
     """Write the bag atomically; returns messages written per topic."""
     progress = ProgressBar(len(sequence), f"kitti_to_bag {sequence.name}", "frames")
-    with atomic_path(out) as tmp:
+    with atomic_path(out, clean_stale=True) as tmp:
         with BagWriter(tmp, storage) as writer:
             for i in range(len(sequence)):
                 stamp_ns = round((float(sequence.times[i]) + epoch_offset_s) * 1e9)
