@@ -27,6 +27,7 @@ def test_colcon_build_installs_executables_and_ament_index(tmp_path):
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / "yolopoint_ros").is_file()
     assert (install / "share" / "yolopoint_ros" / "package.xml").is_file()
     assert (install / "share" / "yolopoint_ros" / "config" / "vo.yaml").is_file()
+    assert (install / "share" / "yolopoint_ros" / "launch" / "kitti_replay.launch.py").is_file()
     for name in ("vo_node", "bag_player", "kitti_to_bag", "vo_offline", "kitti_eval"):
         assert os.access(install / "lib" / "yolopoint_ros" / name, os.X_OK), name
 
