@@ -21,3 +21,15 @@ def test_live_demo_runs_the_chain_and_prints_metrics_and_the_plot(tmp_path):
     assert 10 <= len(poses) <= 20  # the node may drop a few frames on a loaded machine; they are counted
     with Image.open(paths["plot"]) as plot:
         assert plot.size[0] > 800
+
+
+def test_demo_stops_with_a_message_when_the_node_cannot_start(tmp_path):
+    missing = tmp_path / "none.pth.tar"
+    result = subprocess.run([sys.executable, "-m", "yolopoint_ros.tools.demo", "--out", str(tmp_path), "--frames", "3",
+                             "--size", "620x188", "--frontend", "yolopoint", "--weights", str(missing)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode != 0
+    assert "none.pth.tar: checkpoint not found" in result.stderr
+    assert "yolopoint_demo: vo_node exited with code 2" in result.stderr
+    players = subprocess.run(["pgrep", "-f", f"bag_player {tmp_path}"], capture_output=True, text=True).stdout
+    assert players.strip() == ""  # the waiting bag_player was stopped too

@@ -64,29 +64,37 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
         "-p", "use_sim_time:=true", "-p", f"frontend:={frontend}", *(["-p", f"weights:={weights}"] if weights else []),
         "-p", f"trajectory_file:={trajectory}", *remaps,
     ]
-    print("$ " + " ".join(node_cmd), flush=True)
-    node = subprocess.Popen(node_cmd, env=env)
+    # Only the topics the node subscribes to, so waiting for their subscriber cannot hang on the others.
+    player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
+                  "--topics", *CAMERA_TOPICS, "--wait-for-subscribers"]
+    processes = []
     try:
-        # Only the topics the node subscribes to, so waiting for their subscriber cannot hang on the others.
-        player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
-                      "--topics", *CAMERA_TOPICS, "--wait-for-subscribers"]
-        print("$ " + " ".join(player_cmd), flush=True)
-        player = subprocess.Popen(player_cmd, env=env)
+        for command in (node_cmd, player_cmd):
+            print("$ " + " ".join(command), flush=True)
+            processes.append(subprocess.Popen(command, env=env))
+        node, player = processes
         while player.poll() is None:  # a node that fails to start would leave the player waiting forever
             if node.poll() is not None:
-                player.kill()
                 raise SystemExit(f"yolopoint_demo: vo_node exited with code {node.returncode}; see its log above")
             time.sleep(0.5)
         if player.returncode != 0:
             raise SystemExit(f"yolopoint_demo: bag_player exited with code {player.returncode}")
         _wait_for_lines(trajectory, frames, timeout_s=30.0)
-    finally:
-        node.send_signal(signal.SIGINT)
-        try:
-            node.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            node.kill()
+    finally:  # also on Ctrl-C: no node or player is left running
+        for process in processes:
+            _stop(process)
     return trajectory
+
+
+def _stop(process: subprocess.Popen) -> None:
+    """SIGINT (as Ctrl-C: the node closes its trajectory file), then SIGKILL if it does not exit."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
 
 
 def _wait_for_lines(path: Path, count: int, timeout_s: float) -> None:
