@@ -308,10 +308,12 @@ def test_unpaired_stereo_image_and_wrong_encoding_are_logged_and_next_frame_proc
     stereo.send(lonely, 0.0, right=False)
     wrong = stamps()
     stereo.send(wrong, 0.0, encoding="yuv422")
+    # Waited for before the good frame: sent right behind it, the good frame could replace the bad one while
+    # the worker is busy (newest frame wins), and the bad one would be counted as dropped, not rejected.
+    wait_for(lambda: "yuv422" in stereo.log_text(), what="the wrong-encoding log")
     good = stamps()
     stereo.send_and_wait(good, 0.0)
     wait_for(lambda: "without a partner" in stereo.log_text(), what="the unpaired-image log")
-    wait_for(lambda: "yuv422" in stereo.log_text(), what="the wrong-encoding log")
     assert not stereo.outputs_for("keypoints", lonely) and not stereo.outputs_for("keypoints", wrong)
 
 
