@@ -21,7 +21,6 @@ from rosbags.typesys import Stores, get_typestore
 
 from yolopoint_ros.errors import BagError
 from yolopoint_ros.geometry import quaternion_xyzw
-from yolopoint_ros.vo.camera import Camera
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 STORAGES = ("mcap", "sqlite3")
@@ -88,15 +87,6 @@ def image_msg(image: np.ndarray, stamp_ns: int, frame_id: str) -> object:
         step=pixels.strides[0],
         data=pixels.reshape(-1),
     )
-
-
-def projection_matrix(camera: Camera, right: bool = False) -> np.ndarray:
-    """3×4 rectified P of the left (Tx = 0) or right (Tx = -fx·baseline, ROS convention) camera of a rig."""
-    P = np.zeros((3, 4))
-    P[:, :3] = camera.K
-    if right:
-        P[0, 3] = -camera.fx * camera.baseline_m
-    return P
 
 
 def camera_info_msg(P: np.ndarray, width: int, height: int, stamp_ns: int, frame_id: str) -> object:
