@@ -15,6 +15,7 @@ CONSOLE_SCRIPTS = [
     "vo_offline = yolopoint_ros.tools.vo_offline:main",
     "kitti_eval = yolopoint_ros.tools.kitti_eval:main",
     "hpatches_eval = yolopoint_ros.tools.hpatches_eval:main",
+    "detection_eval = yolopoint_ros.tools.detection_eval:main",
     "yolopoint_weights = yolopoint_ros.tools.yolopoint_weights:main",
     "yolopoint_train = yolopoint_ros.tools.yolopoint_train:main",
     "yolopoint_demo = yolopoint_ros.tools.demo:main",

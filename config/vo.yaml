@@ -3,9 +3,9 @@
 # class_names is read-only and comes from the frontend (the checkpoint's classes).
 yolopoint_vo:
   ros__parameters:
-    # feature frontend: orb, sift or yolopoint
-    frontend: "orb"
-    # YOLOPoint checkpoint (.pth.tar), required by the yolopoint frontend
+    # feature frontend: yolopoint, orb or sift
+    frontend: "yolopoint"
+    # YOLOPoint checkpoint (.pth.tar) of the yolopoint frontend; empty = the bundled YOLOPointN_synth
     weights: ""
     # keypoints per image of the orb and sift frontends
     num_features: 2000

@@ -1,7 +1,7 @@
 """Replay a KITTI bag (written by kitti_to_bag) into vo_node, with sim time. Needs a full ROS 2 install.
 
     ros2 launch yolopoint_ros kitti_replay.launch.py bag:=/path/to/kitti00_bag [rate:=1.0] \
-        [frontend:=yolopoint weights:=/path/to/YOLOPointS_kitti.pth.tar] [trajectory_file:=traj00.txt]
+        [frontend:=orb] [weights:=/path/to/YOLOPointS_kitti.pth.tar] [trajectory_file:=traj00.txt]
 """
 
 import os
@@ -25,8 +25,8 @@ def generate_launch_description() -> LaunchDescription:
     arguments = [
         DeclareLaunchArgument("bag", description="rosbag2 folder written by kitti_to_bag"),
         DeclareLaunchArgument("rate", default_value="1.0", description="playback rate"),
-        DeclareLaunchArgument("frontend", default_value="orb", description="orb, sift or yolopoint"),
-        DeclareLaunchArgument("weights", default_value="", description="YOLOPoint checkpoint for frontend yolopoint"),
+        DeclareLaunchArgument("frontend", default_value="yolopoint", description="yolopoint, orb or sift"),
+        DeclareLaunchArgument("weights", default_value="", description="YOLOPoint checkpoint; empty = the bundled one"),
         DeclareLaunchArgument("trajectory_file", default_value="", description="KITTI poses written per frame"),
     ]
     vo_node = Node(

@@ -99,10 +99,8 @@ def test_bucket_select_takes_cells_round_robin_strongest_first():
     assert bucket_select(keypoints, scores, (100, 200), 2, 2, 9).tolist() == [0, 1, 2, 3, 4]
 
 
-def test_factory_names_and_the_weights_requirement():
+def test_factory_names():
     assert make_frontend("orb").name == "orb"
     assert make_frontend("sift", num_features=100).name == "sift"
-    with pytest.raises(ConfigError, match="--weights"):
-        make_frontend("yolopoint")
     with pytest.raises(ConfigError, match="unknown frontend"):
         make_frontend("akaze")

@@ -12,6 +12,7 @@ from yolopoint_ros.train.losses import (
     DescriptorLossConfig,
     bbox_ciou,
     build_targets,
+    cell_labels,
     descriptor_loss,
     detector_loss,
     object_loss,
@@ -46,6 +47,28 @@ def test_detector_loss_is_zero_for_the_labels_and_higher_when_shifted():
     uniform = detector_loss(torch.zeros(2, 65, HW[0] // 8, HW[1] // 8), label)
     assert perfect < 1e-6
     assert shifted > 0.1 and uniform > 0.01
+
+
+def test_cell_labels_pick_a_labelled_pixel_or_the_dustbin_the_same_way_every_time():
+    label = torch.zeros(1, 16, 16)
+    label[0, 1, 2] = 1  # cell (0, 0): pixel 1·8 + 2 = 10
+    label[0, 9, 9] = label[0, 14, 12] = 1  # cell (1, 1): two labelled pixels, 1·8 + 1 = 9 and 6·8 + 4 = 52
+    cells = cell_labels(label)
+    assert cells[0, 0, 0] == 10 and cells[0, 1, 1] in (9, 52)
+    assert cells[0, 0, 1] == 64 and cells[0, 1, 0] == 64
+    assert torch.equal(cell_labels(label), cells)
+
+
+def test_mean_bce_would_be_content_with_no_keypoints_but_the_cell_loss_is_not():
+    """Why L_det is a cell cross-entropy: with ~1 corner per 100 cells, predicting nothing costs little BCE."""
+    label = torch.zeros(2, *HW)
+    label[:, 20, 30] = 1
+    nothing = _semi_for(torch.zeros_like(label))
+    log_p = torch.nn.functional.pixel_shuffle(torch.log_softmax(nothing, 1)[:, :-1], 8).squeeze(1)
+    bce = torch.nn.functional.binary_cross_entropy(log_p.exp(), label)
+    assert bce < 0.01
+    assert detector_loss(nothing, label) > 30 * 0.9 / (HW[0] * HW[1] / 64)  # one wrong cell of 96, logit gap 30
+    assert detector_loss(_semi_for(label), label) < 1e-6
 
 
 def test_detector_loss_ignores_invalid_pixels_and_passes_gradients():

@@ -398,7 +398,7 @@ def test_a_sudden_jump_is_lost_then_tracking_resumes_at_the_new_place_without_na
 
 def start_node(*params: str) -> subprocess.Popen:
     command = [sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file",
-               str(CONFIG / "vo.yaml"), *[arg for p in params for arg in ("-p", p)]]
+               str(CONFIG / "vo.yaml"), "-p", "frontend:=orb", *[arg for p in params for arg in ("-p", p)]]
     return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ))
 

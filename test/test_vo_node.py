@@ -89,7 +89,7 @@ class VoNodeProcess:
         self.client, self.ns, self.log_path = client, namespace, log_path
         command = [sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file",
                    str(CONFIG / "vo.yaml"), "-r", f"__ns:=/{namespace}", "-p", "input_qos:=reliable",
-                   "-p", "num_features:=500", *[arg for p in params for arg in ("-p", p)]]
+                   "-p", "frontend:=orb", "-p", "num_features:=500", *[arg for p in params for arg in ("-p", p)]]
         env = dict(os.environ, PYTHONUNBUFFERED="1")  # keeps conftest's ROS_DOMAIN_ID / LOCALHOST
         self._log = open(log_path, "w")  # noqa: SIM115 (closed in stop)
         self.process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, env=env)
@@ -470,7 +470,8 @@ def test_bag_replay_through_vo_node_gives_the_vo_offline_trajectory(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     node = subprocess.Popen([sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file",
                              str(CONFIG / "vo.yaml"), "--params-file", str(CONFIG / "kitti.yaml"),
-                             "-p", f"trajectory_file:={live}", "-p", "num_features:=500", *remaps],
+                             "-p", f"trajectory_file:={live}", "-p", "frontend:=orb", "-p", "num_features:=500",
+                             *remaps],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         # Slow replay (2 Hz) so the node never has to drop a frame (newest-frame-wins would skip some):

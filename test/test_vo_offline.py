@@ -28,9 +28,9 @@ def read_rows(path) -> list[dict]:
 
 def test_stereo_run_writes_trajectory_and_timings_and_says_what_it_used(wall_sequence, tmp_path, capsys):
     trajectory, timings = tmp_path / "traj.txt", tmp_path / "timings.csv"
-    assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings)]) == 0
+    assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--frontend", "orb"]) == 0
     out = capsys.readouterr()
-    assert "frontend orb (default)" in out.out
+    assert "frontend orb," in out.out
     assert "mode stereo" in out.out and "scale source: stereo baseline (metric)" in out.out
     assert f"{WALL_FRAMES}/{WALL_FRAMES} frames" in out.err  # the progress bar
     poses = read_poses(trajectory)
@@ -46,8 +46,8 @@ def test_stereo_run_writes_trajectory_and_timings_and_says_what_it_used(wall_seq
 
 def test_gt_boxes_remove_keypoints_and_frames_select_a_range(wall_sequence, tmp_path):
     trajectory, timings = tmp_path / "traj.txt", tmp_path / "timings.csv"
-    assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--boxes", "gt",
-                 "--frames", "2:6", "--no-progress"]) == 0
+    assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--frontend", "orb",
+                 "--boxes", "gt", "--frames", "2:6", "--no-progress"]) == 0
     rows = read_rows(timings)
     assert [int(row["frame"]) for row in rows] == [2, 3, 4, 5]
     assert all(int(row["dynamic_removed"]) > 20 for row in rows)
@@ -56,8 +56,8 @@ def test_gt_boxes_remove_keypoints_and_frames_select_a_range(wall_sequence, tmp_
 
 def test_mono_with_ground_truth_scale_states_its_scale_source(wall_sequence, tmp_path, capsys):
     trajectory = tmp_path / "traj.txt"
-    assert main([str(wall_sequence), "--output", str(trajectory), "--mode", "mono", "--scale", "gt",
-                 "--no-progress"]) == 0
+    assert main([str(wall_sequence), "--output", str(trajectory), "--frontend", "orb", "--mode", "mono",
+                 "--scale", "gt", "--no-progress"]) == 0
     assert "scale source: ground-truth step lengths" in capsys.readouterr().out
     poses = read_poses(trajectory)
     assert np.all(np.isfinite(poses))
@@ -66,7 +66,7 @@ def test_mono_with_ground_truth_scale_states_its_scale_source(wall_sequence, tmp
 
 
 @pytest.mark.parametrize(("extra", "message"), [
-    (["--frontend", "yolopoint"], "--weights"),
+    (["--frontend", "yolopoint", "--weights", "missing.pth.tar"], "missing.pth.tar: checkpoint not found"),
     (["--frames", "3"], "--frames"),
     (["--frames", "50:60"], "select no frame"),
 ])
@@ -97,7 +97,7 @@ def test_runs_as_a_module(wall_sequence, tmp_path):
 # (rendering dominates); full-size numbers are in the README/report with their commands.
 SYNTH_SIZE = "620x188"
 SYNTH_FRAMES = {"urban": 300, "alongside": 150}
-FAST_ORB = ("--num-features", "1000")
+FAST_ORB = ("--frontend", "orb", "--num-features", "1000")
 
 
 @pytest.fixture(scope="session")

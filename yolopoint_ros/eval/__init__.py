@@ -1,4 +1,4 @@
-"""Evaluation: KITTI odometry metrics (devkit t_rel/r_rel, ATE, RPE) and their plots."""
+"""Evaluation: KITTI odometry metrics (devkit t_rel/r_rel, ATE, RPE) and their plots, HPatches, detection AP."""
 
 from yolopoint_ros.eval.odometry import evaluate
 

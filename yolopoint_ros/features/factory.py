@@ -9,13 +9,13 @@ from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.base import Frontend
 
 FRONTENDS = ("orb", "sift", "yolopoint")
-DEFAULT_FRONTEND = "orb"  # until weights are bundled with the package
+DEFAULT_FRONTEND = "yolopoint"
 
 
 def make_frontend(name: str, weights: str | os.PathLike | None = None, device: str = "auto",
                   num_features: int = 2000, yolopoint_settings: Mapping[str, object] | None = None) -> Frontend:
-    """The named frontend; 'yolopoint' needs a checkpoint path (and takes YoloPointConfig overrides), the
-    classical ones take num_features."""
+    """The named frontend. 'yolopoint' loads `weights` (None or empty: the bundled model) and takes YoloPointConfig
+    overrides; the classical ones take num_features."""
     if name == "orb":
         from yolopoint_ros.features.classical import OrbFrontend
 
@@ -25,15 +25,11 @@ def make_frontend(name: str, weights: str | os.PathLike | None = None, device: s
 
         return SiftFrontend(num_features=num_features)
     if name == "yolopoint":
-        if weights is None:
-            raise ConfigError(
-                "frontend 'yolopoint' needs weights: pass --weights PATH (an official YOLOPoint*.pth.tar, "
-                "see `yolopoint_weights list`) or use --frontend orb"
-            )
         # Imported here so the classical frontends work without loading torch.
         from yolopoint_ros.features.yolopoint import YoloPointFrontend
         from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+        from yolopoint_ros.model.weights import resolve_weights
 
-        return YoloPointFrontend.from_weights(weights, device=device,
+        return YoloPointFrontend.from_weights(resolve_weights(weights), device=device,
                                               config=YoloPointConfig().merged(yolopoint_settings))
     raise ConfigError(f"unknown frontend {name!r}: use one of {', '.join(FRONTENDS)}")

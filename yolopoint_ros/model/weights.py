@@ -1,4 +1,5 @@
-"""Official YOLOPoint weights: where they are published, and a cached, verified download."""
+"""Which YOLOPoint weights to load: the bundled default, official weights (published URLs, cached verified
+download) or a user's file."""
 
 from __future__ import annotations
 
@@ -23,6 +24,20 @@ OFFICIAL_WEIGHTS: dict[str, str] = {
         "YOLOPointN_kitti", "YOLOPointS_kitti", "YOLOPointM_kitti",
     )
 }
+
+
+# Trained by this project's own tools on its synthetic world (README, "Bundled model"); used when no weights are given.
+BUNDLED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "YOLOPointN_synth.pth.tar"
+
+
+def resolve_weights(weights: str | os.PathLike | None) -> Path:
+    """The checkpoint to load: `weights` as a path, or the bundled model when it is None or empty."""
+    if weights is not None and str(weights) != "":
+        return Path(weights)
+    if not BUNDLED_WEIGHTS.is_file():
+        raise CheckpointError(f"{BUNDLED_WEIGHTS}: the bundled YOLOPoint weights are missing from this install; "
+                              "reinstall yolopoint_ros or pass weights explicitly (see `yolopoint_weights list`)")
+    return BUNDLED_WEIGHTS
 
 
 def default_cache_dir() -> Path:

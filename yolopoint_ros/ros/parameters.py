@@ -46,8 +46,10 @@ def _vo(name: str, description: str, low: float | None = None, high: float | Non
 
 
 NODE_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("frontend", "orb", "feature frontend: orb, sift or yolopoint", choices=("orb", "sift", "yolopoint")),
-    ParamSpec("weights", "", "YOLOPoint checkpoint (.pth.tar), required by the yolopoint frontend"),
+    ParamSpec("frontend", "yolopoint", "feature frontend: yolopoint, orb or sift",
+              choices=("yolopoint", "orb", "sift")),
+    ParamSpec("weights", "", "YOLOPoint checkpoint (.pth.tar) of the yolopoint frontend; empty = the bundled "
+              "YOLOPointN_synth"),
     ParamSpec("num_features", 2000, "keypoints per image of the orb and sift frontends", low=1, high=100000),
     ParamSpec("device", "auto", "torch device of the yolopoint frontend: auto, cpu or cuda",
               choices=("auto", "cpu", "cuda")),

@@ -117,8 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=0.5,
                         help="bag playback rate (live mode; 0.5 lets a 2-core CPU process every frame)")
     parser.add_argument("--frontend", default=DEFAULT_FRONTEND, choices=FRONTENDS,
-                        help=f"frontend of the VO (default {DEFAULT_FRONTEND} until YOLOPoint weights are bundled)")
-    parser.add_argument("--weights", default="", help="YOLOPoint checkpoint, for --frontend yolopoint")
+                        help=f"frontend of the VO (default {DEFAULT_FRONTEND})")
+    parser.add_argument("--weights", default="", help="YOLOPoint checkpoint (default: the bundled one)")
     parser.add_argument("--offline", action="store_true", help="run vo_offline instead of bag_player + vo_node")
     args = parser.parse_args(argv)
 

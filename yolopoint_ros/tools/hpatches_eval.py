@@ -37,9 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hpatches_eval", description=__doc__)
     parser.add_argument("folder", nargs="?", help="HPatches sequences folder: {i_*,v_*}/{1..6}.ppm and H_1_k")
     parser.add_argument("--frontend", action="append", choices=FRONTENDS,
-                        help="frontend to evaluate, repeat for more rows (default: yolopoint with --weights, "
-                             "else orb and sift)")
-    parser.add_argument("--weights", help="YOLOPoint checkpoint (.pth.tar) for --frontend yolopoint")
+                        help="frontend to evaluate, repeat for more rows (default: yolopoint, orb and sift)")
+    parser.add_argument("--weights", help="YOLOPoint checkpoint (default: the bundled one)")
     parser.add_argument("--device", default="auto", help="torch device for yolopoint: auto, cpu, cuda")
     parser.add_argument("--max-sequences", type=int, help="evaluate only N sequences: the first of each split in turn")
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of tables")
@@ -59,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if not args.folder:
             parser.error("give the HPatches folder, or --make-synthetic OUT")
-        frontends = args.frontend or (["yolopoint"] if args.weights else ["orb", "sift"])
+        frontends = args.frontend or ["yolopoint", "orb", "sift"]
         folders = list_sequences(args.folder, args.max_sequences)
         results = [evaluate_frontend(folders, protocol_frontends(name, args.weights, args.device), name)
                    for name in frontends]

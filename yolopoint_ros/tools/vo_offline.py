@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("seq_dir", help="KITTI sequence folder, e.g. dataset/sequences/00")
     parser.add_argument("--output", required=True, help="trajectory file (KITTI poses, one line per frame)")
     parser.add_argument("--frontend", choices=FRONTENDS, default=None, help=f"default: {DEFAULT_FRONTEND}")
-    parser.add_argument("--weights", help="YOLOPoint checkpoint (.pth.tar), needed by --frontend yolopoint")
+    parser.add_argument("--weights", help="YOLOPoint checkpoint (.pth.tar) of --frontend yolopoint "
+                        "(default: the bundled YOLOPointN_synth)")
     parser.add_argument("--device", default="auto", help="torch device of the yolopoint frontend: auto|cpu|cuda")
     parser.add_argument("--num-features", type=int, default=2000, help="keypoints per image of orb/sift")
     parser.add_argument("--mode", choices=MODES, default="stereo")
@@ -86,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     scale = {"stereo": "stereo baseline (metric)", "unit": "unit steps (no metric scale)",
              "gt": "ground-truth step lengths"}[vo.scale_source]
     print(f"vo_offline: frontend {frontend_name}{' (default)' if args.frontend is None else ''}, "
-          f"weights {args.weights or '-'}, mode {args.mode}, boxes {args.boxes}, scale source: {scale}, "
+          f"weights {args.weights or ('bundled' if frontend_name == 'yolopoint' else '-')}, mode {args.mode}, "
+          f"boxes {args.boxes}, scale source: {scale}, "
           f"sequence {sequence.path} ({len(sequence)} frames)")
 
     results = []

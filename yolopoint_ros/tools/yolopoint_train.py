@@ -4,6 +4,7 @@ adaptation) and `joint` (keypoints, descriptors and objects on image pairs).
   yolopoint_train shapes runs/magicpoint --steps 20000
   yolopoint_train export runs/magicpoint/best.pth.tar IMAGES_DIR runs/points
   yolopoint_train joint runs/joint --images IMAGES_DIR --points runs/points --labels LABELS_DIR
+  yolopoint_train joint runs/synth --kitti world/sequences/20 world/sequences/21 --points runs/p20 runs/p21
   yolopoint_train joint runs/kitti --kitti data/sequences/00 --points runs/points --init YOLOPointN.pth.tar \\
       --freeze-backbone 20 --lr 1e-4
 """
@@ -21,6 +22,7 @@ from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import CheckpointError, ConfigError, YolopointError
 from yolopoint_ros.model import VARIANTS, YOLOPoint, build_model, load_checkpoint
 from yolopoint_ros.model.device import resolve_device
+from yolopoint_ros.model.optimize import fuse_batchnorm
 from yolopoint_ros.train.datasets import FolderSource, KittiSource, PairDataset
 from yolopoint_ros.train.export import ExportConfig, export_folder
 from yolopoint_ros.train.losses import DescriptorLossConfig
@@ -79,8 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     _common(joint, "Adam learning rate (default 1e-3, or 1e-4 with --init)")
     source = joint.add_mutually_exclusive_group(required=True)
     source.add_argument("--images", type=Path, help="folder of training images")
-    source.add_argument("--kitti", type=Path, help="a KITTI-layout sequence folder with labels/ (kitti_synth)")
-    joint.add_argument("--points", type=Path, required=True, help="keypoint labels written by `export`")
+    source.add_argument("--kitti", type=Path, nargs="+",
+                        help="KITTI-layout sequence folders with labels/ (kitti_synth), one --points folder each")
+    joint.add_argument("--points", type=Path, nargs="+", required=True,
+                       help="keypoint labels written by `export`: one folder, or one per --kitti sequence")
     joint.add_argument("--labels", type=Path, help="YOLO label folder (<stem>.txt: class cx cy w h, normalised)")
     joint.add_argument("--names", help=f"comma-separated class names (default the KITTI {len(KITTI_CLASSES)})")
     joint.add_argument("--init", type=Path, help="start from this checkpoint; its Detect layer is replaced when "
@@ -130,9 +134,15 @@ def run_joint(args: argparse.Namespace) -> Trainer:
     if args.kitti is not None:
         if args.names and names != list(KITTI_CLASSES):
             raise ConfigError("--names: a --kitti sequence is labelled with the KITTI classes; leave --names out")
-        source = KittiSource(args.kitti, args.points)
+        if len(args.points) != len(args.kitti):
+            raise ConfigError(f"--points: give one folder per --kitti sequence ({len(args.kitti)}), "
+                              f"got {len(args.points)}")
+        source = torch.utils.data.ConcatDataset([KittiSource(seq, points)
+                                                 for seq, points in zip(args.kitti, args.points, strict=True)])
     else:
-        source = FolderSource(args.images, args.points, args.labels, len(names))
+        if len(args.points) != 1:
+            raise ConfigError("--points: --images takes one keypoint folder")
+        source = FolderSource(args.images, args.points[0], args.labels, len(names))
     if not 0.0 <= args.mosaic <= 1.0:
         raise ConfigError(f"--mosaic {args.mosaic}: a probability in [0, 1]")
     dataset = PairDataset(source, args.img_size, seed=args.seed, mosaic_prob=args.mosaic)
@@ -148,6 +158,7 @@ def run_joint(args: argparse.Namespace) -> Trainer:
 def run_export(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     model, _ = load_checkpoint(args.checkpoint, device)
+    model = fuse_batchnorm(model)  # inference only: the same outputs, faster
     config = ExportConfig(num_homographies=args.num_homographies, detection_threshold=args.threshold,
                           nms_radius=args.nms, batch=args.batch)
 

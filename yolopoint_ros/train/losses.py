@@ -1,4 +1,4 @@
-"""The three YOLOPoint training losses: detector BCE, sparse descriptor hinge (DeepFEPE) and the YOLOv5 object loss."""
+"""The YOLOPoint training losses: detector cell cross-entropy, sparse descriptor hinge (DeepFEPE), YOLOv5 objects."""
 
 from __future__ import annotations
 
@@ -14,19 +14,33 @@ from yolopoint_ros.geometry import warp_points
 # --------------------------------------------------------------------------------------------- detector
 
 
+def cell_labels(keypoint_map: torch.Tensor) -> torch.Tensor:
+    """B×H×W {0,1} keypoint map -> B×H/8×W/8 class per 8×8 cell: the labelled pixel 0..63, or 64 (dustbin) if none.
+
+    A cell holding several labelled pixels takes one of them by a fixed pseudo-random priority per pixel (SuperPoint
+    uses label noise): no spatial bias, and no draw from the global RNG, so a resumed run repeats exactly.
+    """
+    cells = F.pixel_unshuffle(keypoint_map[:, None].float(), CELL)  # B×64×h×w
+    priority = torch.rand(cells.shape[1:], generator=torch.Generator().manual_seed(0)).to(cells)
+    ranked = cells * (1.0 + priority)
+    with_dustbin = torch.cat((ranked, torch.full_like(ranked[:, :1], 0.5)), dim=1)
+    return with_dustbin.argmax(dim=1)
+
+
 def detector_loss(semi: torch.Tensor, keypoint_map: torch.Tensor,
                   valid_mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean BCE between the B×H×W keypoint heatmap (softmax over 65, dustbin dropped, depth-to-space) and {0,1} labels.
+    """SuperPoint's detector loss: mean 65-way cross-entropy of the B×65×h×w logits against each cell's label.
 
-    Pixels where `valid_mask` is 0 (outside a warped image) do not count.
+    Cells with a pixel where `valid_mask` is 0 (outside a warped image) do not count. The paper writes L_det as
+    a BCE over the H×W heatmap; a mean BCE is dominated by the ~0.01 % positive pixels and trains a detector
+    that predicts nothing (measured on synthetic shapes: heatmap 5e-4 at the corners after 700 steps), while the
+    per-cell cross-entropy weighs every cell alike.
     """
-    log_p = F.pixel_shuffle(F.log_softmax(semi.float(), dim=1)[:, :-1], CELL).squeeze(1).clamp(min=-100.0)
-    # log(1 - p) from log p without cancelling when p is close to 1.
-    log_not_p = torch.log1p(-log_p.exp().clamp(max=1 - 1e-7))
-    bce = -(keypoint_map * log_p + (1 - keypoint_map) * log_not_p)
+    ce = F.cross_entropy(semi.float(), cell_labels(keypoint_map), reduction="none")  # B×h×w
     if valid_mask is None:
-        return bce.mean()
-    return (bce * valid_mask).sum() / valid_mask.sum().clamp(min=1.0)
+        return ce.mean()
+    cell_valid = -F.max_pool2d(-valid_mask[:, None].float(), CELL).squeeze(1)  # 1 where all 64 pixels are valid
+    return (ce * cell_valid).sum() / cell_valid.sum().clamp(min=1.0)
 
 
 # ------------------------------------------------------------------------------------------- descriptor

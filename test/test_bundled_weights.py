@@ -1,0 +1,74 @@
+"""The bundled default model: shipped in the package, small, loaded when no weights are given, and still as
+good as measured on held-out synthetic frames (a guard for the next retraining; see the README's model card)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.data.poses import read_poses
+from yolopoint_ros.features.factory import DEFAULT_FRONTEND, make_frontend
+from yolopoint_ros.features.postprocess import box_iou
+from yolopoint_ros.model import load_checkpoint
+from yolopoint_ros.model.weights import BUNDLED_WEIGHTS, resolve_weights
+from yolopoint_ros.tools import kitti_synth, vo_offline
+
+CAR = KITTI_CLASSES.index("Car")
+HELD_OUT_FRAMES = 6
+MIN_CAR_HEIGHT_PX = 25  # detection_eval's --min-height: smaller boxes are not scored
+
+
+def test_the_bundled_checkpoint_is_a_small_official_layout_yolopoint_n():
+    assert BUNDLED_WEIGHTS.is_file()
+    assert BUNDLED_WEIGHTS.stat().st_size < 20 * 2**20
+    _, info = load_checkpoint(BUNDLED_WEIGHTS)  # strict, weights_only
+    assert info.variant == "n" and tuple(info.names) == KITTI_CLASSES
+
+
+def test_empty_weights_mean_the_bundled_model_of_the_default_frontend():
+    assert resolve_weights(None) == resolve_weights("") == BUNDLED_WEIGHTS
+    assert resolve_weights("mine.pth.tar") == Path("mine.pth.tar")
+    assert DEFAULT_FRONTEND == "yolopoint"
+    assert tuple(make_frontend("yolopoint", device="cpu").class_names) == KITTI_CLASSES
+
+
+@pytest.fixture(scope="module")
+def held_out(tmp_path_factory) -> Path:
+    """Seed 0 of `alongside` (a truck passes, cars park): training used seeds 101-108 only."""
+    root = tmp_path_factory.mktemp("held_out")
+    assert kitti_synth.main([str(root), "--frames", str(HELD_OUT_FRAMES), "--seed", "0",
+                             "--scenario", "alongside"]) == 0
+    return root / "sequences" / "00"
+
+
+def test_on_held_out_frames_it_finds_the_cars_and_enough_keypoints(held_out):
+    sequence = KittiSequence(held_out)
+    frontend = make_frontend("yolopoint", device="cpu")
+    found, cars, keypoints = 0, 0, []
+    for i in range(HELD_OUT_FRAMES):
+        features, = frontend.detect([sequence.image(i, 0)])
+        gt = sequence.gt_boxes(i)
+        gt = gt[(gt[:, 5] == CAR) & (gt[:, 3] - gt[:, 1] >= MIN_CAR_HEIGHT_PX)]
+        predicted = features.boxes[features.boxes[:, 5] == CAR]
+        cars += len(gt)
+        if len(gt) and len(predicted):
+            iou = box_iou(torch.from_numpy(gt[:, :4]), torch.from_numpy(predicted[:, :4]))
+            found += int((iou.amax(dim=1) >= 0.5).sum())
+        keypoints.append(len(features))
+    assert cars > 0
+    assert found / cars >= CAR_RECALL_MIN, (found, cars)
+    assert min(keypoints) >= MIN_KEYPOINTS, keypoints
+
+
+def test_vo_offline_runs_the_bundled_model_by_default(held_out, tmp_path, capsys):
+    trajectory = tmp_path / "t.txt"
+    assert vo_offline.main([str(held_out), "--output", str(trajectory), "--no-progress"]) == 0
+    assert "frontend yolopoint (default), weights bundled" in capsys.readouterr().out
+    poses = read_poses(trajectory)
+    gt = KittiSequence(held_out).poses
+    assert poses.shape == (HELD_OUT_FRAMES, 4, 4)
+    drift = np.linalg.norm(poses[-1, :3, 3] - gt[-1, :3, 3])
+    assert drift < MAX_DRIFT_M, drift
