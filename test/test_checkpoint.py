@@ -168,3 +168,27 @@ def test_weights_tool_describes_a_file_and_reports_bad_ones(checkpoint_path, tmp
     assert main(["info", str(tmp_path / "missing.pth.tar")]) == 2
     assert "missing.pth.tar: checkpoint not found" in capsys.readouterr().err
     assert main(["list"]) == 0 and "YOLOPointS_kitti" in capsys.readouterr().out
+
+
+def test_weights_tool_strips_the_optimizer_state_and_keeps_the_network(tmp_path, capsys):
+    from yolopoint_ros.tools.yolopoint_weights import main
+
+    trained = tmp_path / "trained.pth.tar"
+    model_n = build_model("n", len(KITTI_CLASSES))
+    optimizer = torch.optim.Adam(model_n.parameters())
+    out = model_n.train()(torch.rand(1, 3, 64, 64))
+    (out["semi"].sum() + out["desc"].sum() + sum(level.sum() for level in out["objects"])).backward()
+    optimizer.step()  # Adam now holds two moments per parameter
+    model_n.eval()
+    save_checkpoint(trained, model_n, list(KITTI_CLASSES), epoch=3, global_step=120,
+                    optimizer_state_dict=optimizer.state_dict())
+    assert main(["strip", str(trained), str(tmp_path / "small.pth.tar")]) == 0
+    assert "YOLOPoint-N" in capsys.readouterr().out
+    small, info = load_checkpoint(tmp_path / "small.pth.tar")
+    assert info.epoch == 3 and info.extra["global_step"] == 120 and info.names == KITTI_CLASSES
+    assert "optimizer_state_dict" not in torch.load(tmp_path / "small.pth.tar", weights_only=True)
+    assert (tmp_path / "small.pth.tar").stat().st_size < 0.5 * trained.stat().st_size
+    reference, _ = load_checkpoint(trained)
+    x = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        assert torch.equal(small(x)["semi"], reference(x)["semi"])

@@ -39,6 +39,8 @@ def test_colcon_build_installs_executables_and_ament_index(tmp_path):
     where = subprocess.run([sys.executable, "-S", "-c", "import yolopoint_ros; print(yolopoint_ros.__file__)"],
                            env=env, cwd=tmp_path, capture_output=True, text=True, check=True).stdout
     assert where.startswith(str(install)), where
+    bundled = Path(where.strip()).parent / "weights" / "YOLOPointN_synth.pth.tar"  # the default model is installed
+    assert bundled.is_file() and bundled.stat().st_size > 1_000_000
     result = subprocess.run([sys.executable, "-S", str(install / "lib" / "yolopoint_ros" / "vo_node"), "--help"],
                             env=env, cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr

@@ -400,7 +400,7 @@ def test_read_only_and_out_of_range_changes_are_refused_and_odom_frame_changes(c
 
 
 @pytest.mark.parametrize("param,message", [
-    ("frontend:=surf", "frontend='surf' is not one of orb, sift, yolopoint"),
+    ("frontend:=surf", "frontend='surf' is not one of yolopoint, orb, sift"),
     ("yolopoint.detection_threshold:=1.5", "yolopoint.detection_threshold out of range Min: 0.0, Max: 1.0"),
     ("yolopoint.backend:=tensorrt", "yolopoint.backend='tensorrt' is not one of auto, eager"),
 ])

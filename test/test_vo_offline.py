@@ -11,6 +11,7 @@ import pytest
 from wall_world import STEP_M, write_wall_sequence
 
 from yolopoint_ros.data.poses import read_poses
+from yolopoint_ros.features.yolopoint_config import parse_settings
 from yolopoint_ros.tools.vo_offline import CSV_COLUMNS, main
 
 WALL_FRAMES = 8
@@ -68,6 +69,8 @@ def test_mono_with_ground_truth_scale_states_its_scale_source(wall_sequence, tmp
 @pytest.mark.parametrize(("extra", "message"), [
     (["--frontend", "yolopoint", "--weights", "missing.pth.tar"], "missing.pth.tar: checkpoint not found"),
     (["--frames", "3"], "--frames"),
+    (["--yolopoint", "nms=3"], "write NAME=VALUE with NAME one of detection_threshold"),
+    (["--yolopoint", "nms_radius=wide"], "nms_radius takes a int"),
     (["--frames", "50:60"], "select no frame"),
 ])
 def test_errors_name_the_fix(wall_sequence, tmp_path, capsys, extra, message):
@@ -161,3 +164,9 @@ def test_yolopoint_frontend_runs_from_a_weights_file(wall_sequence, tmp_path, ca
     assert f"frontend yolopoint, weights {weights}" in capsys.readouterr().out
     assert len(read_poses(trajectory)) == 3 and np.all(np.isfinite(read_poses(trajectory)))
     assert len(read_rows(timings)) == 3
+
+
+def test_yolopoint_settings_are_read_as_their_field_types():
+    assert parse_settings(["detection_threshold=0.015", "nms_radius=4", "agnostic_nms=false", "backend=eager"]) == {
+        "detection_threshold": 0.015, "nms_radius": 4, "agnostic_nms": False, "backend": "eager"}
+    assert parse_settings(None) == {}

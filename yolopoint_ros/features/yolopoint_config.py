@@ -65,3 +65,24 @@ class YoloPointConfig:
                 f"unknown YOLOPoint setting(s) {', '.join(unknown)}: use one of {', '.join(sorted(known))}"
             )
         return dataclasses.replace(self, **overrides)
+
+
+def parse_settings(items: list[str] | None) -> dict[str, object]:
+    """Command-line `NAME=VALUE` items -> YoloPointConfig overrides, each VALUE read as its field's type."""
+    defaults = {f.name: f.default for f in dataclasses.fields(YoloPointConfig)}
+    settings: dict[str, object] = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        if not sep or name not in defaults:
+            raise ConfigError(f"--yolopoint {item!r}: write NAME=VALUE with NAME one of {', '.join(defaults)}")
+        kind = type(defaults[name])
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false"):
+                    raise ValueError(text)
+                settings[name] = text.lower() == "true"
+            else:
+                settings[name] = kind(text)
+        except ValueError:
+            raise ConfigError(f"--yolopoint {item!r}: {name} takes a {kind.__name__}") from None
+    return settings

@@ -15,6 +15,7 @@ from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, DatasetError, YolopointError
 from yolopoint_ros.features.factory import DEFAULT_FRONTEND, FRONTENDS, make_frontend
+from yolopoint_ros.features.yolopoint_config import parse_settings
 from yolopoint_ros.progress import ProgressBar
 from yolopoint_ros.vo.config import BOX_SOURCES, MODES, SCALE_SOURCES, VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
@@ -45,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--weights", help="YOLOPoint checkpoint (.pth.tar) of --frontend yolopoint "
                         "(default: the bundled YOLOPointN_synth)")
     parser.add_argument("--device", default="auto", help="torch device of the yolopoint frontend: auto|cpu|cuda")
+    parser.add_argument("--yolopoint", action="append", metavar="NAME=VALUE",
+                        help="a YOLOPoint frontend setting, as the node's yolopoint.* parameters "
+                             "(e.g. detection_threshold=0.015); repeat for more")
     parser.add_argument("--num-features", type=int, default=2000, help="keypoints per image of orb/sift")
     parser.add_argument("--mode", choices=MODES, default="stereo")
     parser.add_argument("--boxes", choices=BOX_SOURCES, default="model",
@@ -81,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
         gt_steps = np.concatenate([[0.0], np.linalg.norm(np.diff(positions, axis=0), axis=1)])
 
     frontend_name = args.frontend or DEFAULT_FRONTEND
-    frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features)
+    frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features,
+                             parse_settings(args.yolopoint))
     config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale)
     vo = VisualOdometry(frontend, sequence.camera, config)
     scale = {"stereo": "stereo baseline (metric)", "unit": "unit steps (no metric scale)",

@@ -31,6 +31,10 @@ from yolopoint_ros.train.homographies import (
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm")
 MIN_BOX_PX = 2.0  # boxes cut thinner than this by a crop are dropped
 MIN_BOX_KEPT = 0.2  # ... and so are boxes that keep less than this fraction of their area
+# Crops are taken at this range of scales of the original image (unless that would not cover the crop). Scaling
+# every image down to cover the crop made KITTI-size objects ~0.7x as large in training as in the full-size
+# frames the frontend sees.
+SCALE_JITTER = (0.7, 1.3)
 
 
 def image_to_tensor(image: np.ndarray) -> torch.Tensor:
@@ -180,9 +184,10 @@ def _clip_to_region(points_px: np.ndarray, boxes: np.ndarray,
 
 
 def random_crop(rng: np.random.Generator, sample: Sample, out_hw: tuple[int, int]) -> Sample:
-    """Scale the image so it covers out_hw (no padding, which would make false keypoints) and crop at random."""
+    """Scale the image by a random factor around 1 (SCALE_JITTER), at least enough to cover out_hw (no padding,
+    which would make false keypoints), and crop at random: objects keep about the size they have at inference."""
     h, w = sample.image.shape[:2]
-    scale = max(out_hw[0] / h, out_hw[1] / w) * rng.uniform(1.0, 1.3)
+    scale = max(out_hw[0] / h, out_hw[1] / w, rng.uniform(*SCALE_JITTER))
     resized = cv2.resize(sample.image, (max(out_hw[1], round(w * scale)), max(out_hw[0], round(h * scale))),
                          interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
     sy, sx = resized.shape[0] - out_hw[0], resized.shape[1] - out_hw[1]
