@@ -208,8 +208,10 @@ def test_shapes_training_lowers_the_detector_loss_and_resumes_exactly(tmp_path):
 def test_shapes_command_writes_a_loadable_checkpoint_and_resume_continues(tmp_path):
     out = tmp_path / "run"
     assert main(["shapes", str(out), "--steps", "3", "--batch", "2", "--checkpoint-every", "2", *TINY]) == 0
-    assert main(["shapes", str(out), "--steps", "5", "--batch", "2", "--checkpoint-every", "2", "--resume", *TINY]) == 0
+    assert main(["shapes", str(out), "--steps", "5", "--batch", "2", "--checkpoint-every", "2", "--resume",
+                 "--lr", "1e-4", *TINY]) == 0
     assert [row["step"] for row in _log(out)] == [1, 2, 3, 4, 5]
+    assert [row["lr"] for row in _log(out)] == [1e-3] * 3 + [1e-4] * 2  # resuming with --lr steps it down
     payload = torch.load(out / "last.pth.tar", weights_only=True)
     assert payload["global_step"] == 5 and "optimizer_state_dict" in payload
     load_checkpoint(out / "last.pth.tar")

@@ -55,7 +55,8 @@ def _common(parser: argparse.ArgumentParser, lr_help: str) -> None:
     parser.add_argument("--workers", type=int, default=0, help="data loader processes (default 0)")
     parser.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints (500)")
     parser.add_argument("--log-every", type=int, default=10, help="steps between progress lines off a terminal")
-    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pth.tar")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/last.pth.tar (with a lower --lr: a learning-rate step)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -117,7 +117,11 @@ class Trainer:
     # ------------------------------------------------------------------------------------ resume
 
     def resume(self, path: str | os.PathLike | None = None) -> None:
-        """Continue from a checkpoint this trainer wrote (default: the run folder's last.pth.tar)."""
+        """Continue from a checkpoint this trainer wrote (default: the run folder's last.pth.tar).
+
+        The learning rate is this trainer's config.lr, not the checkpoint's: resuming with a lower --lr is
+        how a run steps its learning rate down.
+        """
         path = Path(path) if path is not None else self.out / "last.pth.tar"
         if not path.is_file():
             raise CheckpointError(f"{path}: nothing to resume; start without --resume or pass the right output folder")
@@ -125,6 +129,8 @@ class Trainer:
             payload = torch.load(path, map_location="cpu", weights_only=True)
             self.model.load_state_dict(payload["model_state_dict"])
             self.optimizer.load_state_dict(payload["optimizer_state_dict"])
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.config.lr
             self.step = int(payload["global_step"])
             torch.set_rng_state(payload["torch_rng_state"])
         except (RuntimeError, KeyError, ValueError, TypeError, EOFError) as exc:
