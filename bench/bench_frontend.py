@@ -91,14 +91,6 @@ def benchmark_model(variant: str, image: np.ndarray, seed: int = 0) -> YOLOPoint
     return model
 
 
-def save_benchmark_checkpoint(variant: str, image: np.ndarray, path: str | os.PathLike) -> Path:
-    """benchmark_model saved as a checkpoint (KITTI classes) for the node and vo_offline."""
-    from yolopoint_ros.model import save_checkpoint
-
-    save_checkpoint(path, benchmark_model(variant, image), list(KITTI_CLASSES))
-    return Path(path)
-
-
 def interleaved_medians(candidates: dict[str, Callable[[], object]], rounds: int, warmup: int = 2,
                         sync: Callable[[], None] | None = None) -> dict[str, float]:
     """Median seconds per call of each candidate, timed round-robin so load changes hit all alike.

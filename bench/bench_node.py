@@ -1,5 +1,5 @@
 """vo_node end to end: a kitti_synth bag replayed by bag_player into vo_node, timed at ~/odometry, against
-vo_offline on the same frames, for ORB and YOLOPoint-N (random weights, trained keypoint density), mono and stereo.
+vo_offline on the same frames, for ORB and the bundled YOLOPoint-N (trained: real matches), mono and stereo.
 
 Per case: vo_offline's frames/s (from its per-frame timings CSV); the node at the camera rate (10 Hz: does it keep
 up?); and the node fed faster than vo_offline's rate (its throughput: odometry messages per second). Latency is
@@ -29,7 +29,7 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(101, 200)))
 
 import rclpy  # noqa: E402
-from bench_frontend import machine_description, print_table, save_benchmark_checkpoint  # noqa: E402
+from bench_frontend import machine_description, print_table  # noqa: E402
 from bench_vo_step import make_sequence  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -168,10 +168,8 @@ def main(argv: list[str] | None = None) -> int:
             bag = out / "seq.bag"
             if kitti_to_bag.main([str(sequence.path), str(bag), "--cameras", "gray"]) != 0:
                 raise RuntimeError("kitti_to_bag failed")
-            weights = save_benchmark_checkpoint("n", sequence.frame(0, stereo=False).left, out / "bench_n.pth.tar")
             for name in args.frontends:
-                frontend = ["--frontend", name, "--device", "cpu"] + (
-                    ["--weights", str(weights)] if name == "yolopoint" else [])
+                frontend = ["--frontend", name, "--device", "cpu"]  # yolopoint: the bundled weights
                 for mode in args.modes:
                     offline = offline_fps(str(sequence.path), frontend, mode, out)
                     node = start_node(frontend, mode, out / f"node_{name}_{mode}.log")

@@ -2,8 +2,9 @@
 (kitti_synth, 1241×376) for ORB, SIFT and YOLOPoint, stereo and mono, as ratios to ORB of the same run.
 
 Frames are loaded once; each frame goes through every pipeline in turn, so load changes on a shared machine hit
-all alike. YOLOPoint has random weights with a trained network's keypoint density (bench_frontend.benchmark_model),
-so its matches, inliers and states say nothing about accuracy, only about the work done.
+all alike. YOLOPoint-N is the bundled trained model; other variants have random weights with a trained network's
+keypoint density (bench_frontend.benchmark_model), so their matches, inliers and states say nothing about accuracy,
+only about the work done.
 
     python bench/bench_vo_step.py [--frames 20] [--variants n] [--modes stereo mono]
 """
@@ -20,6 +21,7 @@ from bench_frontend import benchmark_model, machine_description, peak_rss_mb, pr
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.features.classical import OrbFrontend, SiftFrontend
+from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
 from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.vo.config import VOConfig
@@ -72,11 +74,12 @@ def main(argv: list[str] | None = None) -> int:
         frontends: dict[str, object] = {"orb": OrbFrontend(num_features=2000),
                                         "sift": SiftFrontend(num_features=2000)}
         for variant in args.variants:
-            frontends[f"yolopoint-{variant}"] = YoloPointFrontend(benchmark_model(variant, first), KITTI_CLASSES,
-                                                                  device=args.device)
+            frontends[f"yolopoint-{variant}"] = (
+                make_frontend("yolopoint", device=args.device) if variant == "n"
+                else YoloPointFrontend(benchmark_model(variant, first), KITTI_CLASSES, device=args.device))
         rows = [row for mode in args.modes for row in step_rows(frontends, sequence, mode)]
     print_table(f"VO step on kitti_synth ({args.frames} frames, 1241x376; ms medians over frames 1..; frames/s "
-                "from the mean total; time vs ORB; YOLOPoint: default backend, random weights)",
+                "from the mean total; time vs ORB; YOLOPoint: default backend, N bundled, others random weights)",
                 ("frontend", "mode", *(f"{s} ms" for s in STAGES), "total ms", "frames/s", "vs orb",
                  "keypoints", "inliers", "states"), rows)
     print(f"\npeak RSS {peak_rss_mb():.0f} MiB (all pipelines in one process)")

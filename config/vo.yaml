@@ -73,12 +73,12 @@ yolopoint_vo:
     reference_inliers: 200
     # covariance factor when LOST
     lost_covariance_scale: 10000.0
-    # Settings of the yolopoint frontend (defaults: the official KITTI inference config)
+    # Settings of the yolopoint frontend (official weights were tuned with detection_threshold 0.12, nms_radius 8)
     yolopoint:
       # keypoint heatmap probability to keep a point
-      detection_threshold: 0.12
+      detection_threshold: 0.005
       # keypoint NMS radius (px)
-      nms_radius: 8
+      nms_radius: 4
       # points this close to the border are dropped (px)
       remove_borders: 4
       # best points kept per image; -1 keeps all

@@ -19,6 +19,11 @@ from yolopoint_ros.tools import kitti_synth, vo_offline
 CAR = KITTI_CLASSES.index("Car")
 HELD_OUT_FRAMES = 6
 MIN_CAR_HEIGHT_PX = 25  # detection_eval's --min-height: smaller boxes are not scored
+# Measured with the bundled model on these 6 frames: 7 of 9 cars found, 281-348 keypoints, 0.06 m end-point
+# error after 4.8 m. The limits leave room for a retrained model that is no worse.
+CAR_RECALL_MIN = 0.5
+MIN_KEYPOINTS = 200
+MAX_DRIFT_M = 0.25
 
 
 def test_the_bundled_checkpoint_is_a_small_official_layout_yolopoint_n():

@@ -1,4 +1,4 @@
-"""Settings of the YOLOPoint frontend: defaults of the official KITTI inference config, checked on creation.
+"""Settings of the YOLOPoint frontend, checked on creation; defaults suit the bundled model.
 
 Kept free of torch so the node can declare its parameters from it without loading the network.
 """
@@ -19,14 +19,16 @@ BACKENDS = ("auto", "eager", "fused", "channels_last", "onnx")
 
 @dataclass(frozen=True)
 class YoloPointConfig:
-    """Pre- and post-processing settings. Defaults = the official `configs/kitti_inference.yaml`.
+    """Pre- and post-processing settings.
 
-    detection_threshold 0.12 and nms_radius 8 are that file's values (its training configs use 0.015
-    and 4, which give many more, weaker points); max_det 1000 is its value too (YOLOv5's default is 300).
+    detection_threshold 0.005 and nms_radius 4 are SuperGlue's SuperPoint settings; with the bundled model they
+    gave t_rel 0.30 % on held-out `urban` against 0.49 % at the official training values (0.015, 4) (README).
+    Official weights were tuned with the official `configs/kitti_inference.yaml` values (0.12, 8); the box
+    settings and max_det 1000 are that file's (YOLOv5's max_det is 300).
     """
 
-    detection_threshold: float = 0.12  # keypoint heatmap probability to keep a point
-    nms_radius: int = 8  # px; a kept point suppresses its (2r+1)×(2r+1) square
+    detection_threshold: float = 0.005  # keypoint heatmap probability to keep a point
+    nms_radius: int = 4  # px; a kept point suppresses its (2r+1)×(2r+1) square
     remove_borders: int = 4  # px; points this close to the image border are dropped
     max_keypoints: int = -1  # best-scoring points kept per image; -1 keeps all
     conf_thres_box: float = 0.4  # objectness × class score to keep a box
