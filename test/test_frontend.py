@@ -103,8 +103,10 @@ def test_from_weights_drops_dont_care(tmp_path):
     assert len(features.boxes) > 0 and features.boxes[:, 5].max() < len(KITTI_CLASSES)
 
 
-def test_default_thresholds_give_a_random_network_no_points(model):
-    features, = YoloPointFrontend(model, KITTI_CLASSES, device="cpu").detect([textured(64, 96, 11)])
+def test_official_inference_thresholds_give_a_random_network_no_points(model):
+    """Its heatmap is flat near 1/65 and its boxes score near 0.5²: nothing passes 0.12 and 0.4 (empty outputs)."""
+    official = YoloPointConfig(detection_threshold=0.12, nms_radius=8)
+    features, = YoloPointFrontend(model, KITTI_CLASSES, official, device="cpu").detect([textured(64, 96, 11)])
     assert features.keypoints_px.shape == (0, 2) and features.descriptors.shape == (0, 64)
     assert features.boxes.shape == (0, 6)
 
