@@ -249,12 +249,18 @@ def write_image_bag(path: Path, count: int, shape: tuple[int, int], seed: int = 
     return data
 
 
-def test_truncated_bag_yields_complete_chunks_then_raises_bag_error(tmp_path: Path) -> None:
-    bag = tmp_path / "big"
-    written = write_image_bag(bag, count=10, shape=(500, 1000))  # 0.5 MB each: rosbags cuts 1 MiB chunks
-    (mcap_file,) = bag.glob("*.mcap")
+def write_truncated_image_bag(path: Path) -> list[bytes]:
+    """A 10-image bag whose MCAP file is cut to 2/3 of its size (a writer killed mid-file); returns all written."""
+    written = write_image_bag(path, count=10, shape=(500, 1000))  # 0.5 MB each: rosbags cuts 1 MiB chunks
+    (mcap_file,) = path.glob("*.mcap")
     with mcap_file.open("r+b") as stream:
         stream.truncate(mcap_file.stat().st_size * 2 // 3)
+    return written
+
+
+def test_truncated_bag_yields_complete_chunks_then_raises_bag_error(tmp_path: Path) -> None:
+    bag = tmp_path / "big"
+    written = write_truncated_image_bag(bag)
     read = []
     with BagReader(bag) as reader, pytest.raises(BagError, match=str(bag)):
         for msg in reader.messages():

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import test_vo_node
-from test_bag import write_image_bag
+from test_bag import write_truncated_image_bag
 from test_bag_player import Recorder, printed_counts, run_player, same_cdr
 from test_vo_node import STEP_M, Stamps, VoNodeProcess, render, wait_for
 from wall_world import write_wall_sequence
@@ -106,10 +106,7 @@ def test_sigkill_of_kitti_to_bag_mid_write_leaves_no_bag_at_the_target(tmp_path)
 
 def test_truncated_bag_player_publishes_every_readable_message_then_fails_naming_the_bag(tmp_path):
     bag = tmp_path / "cut"
-    written = write_image_bag(bag, count=10, shape=(500, 1000))  # 0.5 MB each: rosbags cuts 1 MiB chunks
-    (mcap_file,) = bag.glob("*.mcap")
-    with mcap_file.open("r+b") as stream:
-        stream.truncate(mcap_file.stat().st_size * 2 // 3)
+    written = write_truncated_image_bag(bag)
     readable = []
     with BagReader(bag) as reader, pytest.raises(BagError):
         readable.extend(msg.data for msg in reader.messages())

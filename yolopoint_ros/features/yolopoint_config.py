@@ -69,15 +69,17 @@ class YoloPointConfig:
         return dataclasses.replace(self, **overrides)
 
 
+DEFAULTS: dict[str, object] = {f.name: f.default for f in dataclasses.fields(YoloPointConfig)}
+
+
 def parse_settings(items: list[str] | None) -> dict[str, object]:
     """Command-line `NAME=VALUE` items -> YoloPointConfig overrides, each VALUE read as its field's type."""
-    defaults = {f.name: f.default for f in dataclasses.fields(YoloPointConfig)}
     settings: dict[str, object] = {}
     for item in items or []:
         name, sep, text = item.partition("=")
-        if not sep or name not in defaults:
-            raise ConfigError(f"--yolopoint {item!r}: write NAME=VALUE with NAME one of {', '.join(defaults)}")
-        kind = type(defaults[name])
+        if not sep or name not in DEFAULTS:
+            raise ConfigError(f"--yolopoint {item!r}: write NAME=VALUE with NAME one of {', '.join(DEFAULTS)}")
+        kind = type(DEFAULTS[name])
         try:
             if kind is bool:
                 if text.lower() not in ("true", "false"):

@@ -5,13 +5,13 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from yolopoint_ros.features.yolopoint_config import BACKENDS, RESIZE_MODES, YoloPointConfig
+from yolopoint_ros.features.yolopoint_config import BACKENDS, RESIZE_MODES
+from yolopoint_ros.features.yolopoint_config import DEFAULTS as YOLOPOINT_DEFAULTS
 from yolopoint_ros.vo.config import VOConfig
 
 ParamValue = bool | int | float | str | tuple[str, ...]
 
 _VO_DEFAULTS = {f.name: f.default for f in dataclasses.fields(VOConfig)}
-_YOLOPOINT_DEFAULTS = {f.name: f.default for f in dataclasses.fields(YoloPointConfig)}
 YOLOPOINT_PREFIX = "yolopoint."  # the frontend's settings, a parameter namespace (`yolopoint:` in YAML)
 
 
@@ -102,7 +102,7 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
 def _yolopoint(name: str, description: str, low: float | None = None, high: float | None = None,
                choices: tuple[str, ...] = ()) -> ParamSpec:
     """A read-only `yolopoint.<name>` parameter that maps onto YoloPointConfig.<name>."""
-    return ParamSpec(YOLOPOINT_PREFIX + name, _YOLOPOINT_DEFAULTS[name], description, True, low, high, choices)
+    return ParamSpec(YOLOPOINT_PREFIX + name, YOLOPOINT_DEFAULTS[name], description, True, low, high, choices)
 
 
 YOLOPOINT_PARAMS: tuple[ParamSpec, ...] = (
