@@ -5,18 +5,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.data.poses import read_poses
+from yolopoint_ros.eval.detection import evaluate_detections
 from yolopoint_ros.features.factory import DEFAULT_FRONTEND, make_frontend
-from yolopoint_ros.features.postprocess import box_iou
 from yolopoint_ros.model import load_checkpoint
 from yolopoint_ros.model.weights import BUNDLED_WEIGHTS, resolve_weights
 from yolopoint_ros.tools import kitti_synth, vo_offline
 
-CAR = KITTI_CLASSES.index("Car")
 HELD_OUT_FRAMES = 6
 MIN_CAR_HEIGHT_PX = 25  # detection_eval's --min-height: smaller boxes are not scored
 # Measured with the bundled model on these 6 frames: 7 of 9 cars found, 281-348 keypoints, 0.06 m end-point
@@ -52,19 +50,12 @@ def held_out(tmp_path_factory) -> Path:
 def test_on_held_out_frames_it_finds_the_cars_and_enough_keypoints(held_out):
     sequence = KittiSequence(held_out)
     frontend = make_frontend("yolopoint", device="cpu")
-    found, cars, keypoints = 0, 0, []
-    for i in range(HELD_OUT_FRAMES):
-        features, = frontend.detect([sequence.image(i, 0)])
-        gt = sequence.gt_boxes(i)
-        gt = gt[(gt[:, 5] == CAR) & (gt[:, 3] - gt[:, 1] >= MIN_CAR_HEIGHT_PX)]
-        predicted = features.boxes[features.boxes[:, 5] == CAR]
-        cars += len(gt)
-        if len(gt) and len(predicted):
-            iou = box_iou(torch.from_numpy(gt[:, :4]), torch.from_numpy(predicted[:, :4]))
-            found += int((iou.amax(dim=1) >= 0.5).sum())
-        keypoints.append(len(features))
-    assert cars > 0
-    assert found / cars >= CAR_RECALL_MIN, (found, cars)
+    features = [frontend.detect([sequence.image(i, 0)])[0] for i in range(HELD_OUT_FRAMES)]
+    cars = evaluate_detections([f.boxes for f in features], [sequence.gt_boxes(i) for i in range(HELD_OUT_FRAMES)],
+                               KITTI_CLASSES, iou_threshold=0.5, min_gt_height_px=MIN_CAR_HEIGHT_PX)["Car"]
+    assert cars.num_gt > 0
+    assert cars.true_positives / cars.num_gt >= CAR_RECALL_MIN, cars  # at the deployed box threshold
+    keypoints = [len(f) for f in features]
     assert min(keypoints) >= MIN_KEYPOINTS, keypoints
 
 
