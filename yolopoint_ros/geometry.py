@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 
@@ -36,8 +35,13 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
 
 
 def rotation_vector(R: np.ndarray) -> np.ndarray:
-    """3×3 rotation -> axis · angle (rad)."""
-    return cv2.Rodrigues(np.asarray(R, dtype=np.float64))[0].reshape(3)
+    """3×3 rotation -> axis · angle (rad), from the quaternion: exact for small angles too (cv2.Rodrigues returns
+    zero below about 1e-5 rad)."""
+    q = quaternion_xyzw(R)
+    sin_half = float(np.linalg.norm(q[:3]))
+    angle = 2.0 * np.arctan2(sin_half, q[3])
+    # angle / sin(angle / 2) -> 2 as the angle -> 0
+    return q[:3] * (angle / sin_half if sin_half > 1e-12 else 2.0 / q[3])
 
 
 def warp_points(points_px, H):
