@@ -68,7 +68,7 @@ def kitti_like_pair(seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """A rendered 1241×376 grey stereo pair from the synthetic KITTI world (real texture for ORB/SIFT)."""
     from yolopoint_ros.data.synth.world import build_world
 
-    images, _ = build_world("urban", seed, 12).frame(6)
+    images = build_world("urban", seed, 12).frame(6).images
     return images[0], images[1]
 
 

@@ -33,11 +33,11 @@ def main(argv: list[str] | None = None) -> int:
             wall, cpu, write = [], [], []
             for k in np.linspace(0, args.frames - 1, args.samples).astype(int):
                 t0, c0 = time.perf_counter(), time.process_time()
-                images, labels = world.frame(int(k))
+                frame = world.frame(int(k))
                 t1, c1 = time.perf_counter(), time.process_time()
-                for cam, image in enumerate(images):
+                for cam, image in enumerate(frame.images):
                     writer.write_image(int(k), cam, image)
-                writer.write_labels(int(k), labels)
+                writer.write_labels(int(k), frame.labels)
                 wall.append(t1 - t0)
                 cpu.append(c1 - c0)
                 write.append(time.perf_counter() - t1)

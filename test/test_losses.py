@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from yolopoint_ros.model import build_model
+from yolopoint_ros.train.correspondence import homography_correspondence
 from yolopoint_ros.train.losses import (
     DescriptorLossConfig,
     bbox_ciou,
@@ -93,17 +94,23 @@ def test_descriptor_loss_is_zero_for_consistent_descriptors_under_a_known_shift(
     h, w = HW[0] // 8, HW[1] // 8
     desc = _one_hot_cells(h, w)[None]
     # The warped image is the first one moved 8 px to the right: warped cell c shows first-image cell c − 1.
-    H = torch.tensor([[1.0, 0, 8], [0, 1, 0], [0, 0, 1]])[None]
+    H = np.array([[1.0, 0, 8], [0, 1, 0], [0, 0, 1]])
     warped_desc = torch.roll(desc, 1, dims=3)
-    valid = torch.ones(1, *HW)
-    valid[:, :, :16] = 0  # the column that came from outside the first image, plus the edge cell's blend
-    valid[:, :, HW[1] - 4:] = 0  # past the last cell centre the warped map is clamped, the first one is not
+    valid = np.ones(HW, np.uint8)
+    valid[:, :16] = 0  # the column that came from outside the first image, plus the edge cell's blend
+    valid[:, HW[1] - 4:] = 0  # past the last cell centre the warped map is clamped, the first one is not
     config = DescriptorLossConfig(num_matches=400, num_non_matches=400)
     g = torch.Generator().manual_seed(0)
-    corr, ncorr = descriptor_loss(desc, warped_desc, H, valid, config, generator=g)
+
+    def loss(homography):
+        correspondence, visible = homography_correspondence(homography, HW, valid)
+        return descriptor_loss(desc, warped_desc, torch.from_numpy(correspondence)[None],
+                               torch.from_numpy(visible)[None].float(), config, generator=g)
+
+    corr, ncorr = loss(H)
     assert corr < 1e-5 and ncorr < 1e-5
     # The same descriptors read with the opposite warp direction do not match.
-    wrong_corr, _ = descriptor_loss(desc, warped_desc, torch.linalg.inv(H), valid, config, generator=g)
+    wrong_corr, _ = loss(np.linalg.inv(H))
     assert wrong_corr > 0.5
 
 
@@ -111,10 +118,14 @@ def test_descriptor_loss_penalises_identical_descriptors_everywhere_and_passes_g
     h, w = HW[0] // 8, HW[1] // 8
     constant = torch.zeros(1, 16, h, w)
     constant[:, 0] = 1
+    # Nearly the same everywhere: exactly equal unit vectors are a stationary point of dᵀd' (zero gradient).
+    constant[:, 1:] = 1e-3 * torch.randn(1, 15, h, w, generator=torch.Generator().manual_seed(1))
     constant.requires_grad_(True)
-    corr, ncorr = descriptor_loss(constant, constant, torch.eye(3)[None], generator=torch.Generator().manual_seed(0))
+    identity, visible = homography_correspondence(np.eye(3), HW, np.ones(HW, np.uint8))
+    corr, ncorr = descriptor_loss(constant, constant, torch.from_numpy(identity)[None],
+                                  torch.from_numpy(visible)[None].float(), generator=torch.Generator().manual_seed(0))
     assert corr < 1e-5
-    assert ncorr.item() == pytest.approx(1.0 - 0.2, abs=1e-5)  # dᵀd' = 1 for every non-match, margin m_n = 0.2
+    assert ncorr.item() == pytest.approx(1.0 - 0.2, abs=1e-4)  # dᵀd' ≈ 1 for every non-match, margin m_n = 0.2
     (corr + ncorr).backward()
     assert torch.isfinite(constant.grad).all() and constant.grad.abs().sum() > 0
 

@@ -49,7 +49,7 @@ def test_marker_corner_appears_where_calibration_projects_it(point, yaw, pitch, 
     mesh.add_quad(box_faces((0.6, 0.6, 0.0))["back"] @ T[:3, :3].T + T[:3, 3], 0, two_sided=True)
     world = SynthWorld(Scene([Texture(_checker(texels))], mesh.build(), []), np.eye(4), np.eye(4)[None],
                        *SMALL, seed=0, gains=np.ones((1, 2)))
-    images, _ = world.frame(0)  # with blur, exposure and noise
+    images = world.frame(0).images  # with blur, exposure and noise
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     for cam in (0, 1):
         x = world.projections[f"P{cam}"] @ np.append(X, 1.0)
@@ -143,14 +143,14 @@ def _car_behind_wall(wall: bool) -> tuple[SynthWorld, Actor]:
 
 def test_label_is_the_clipped_projection_of_the_3d_box_and_hidden_objects_get_none() -> None:
     world, actor = _car_behind_wall(wall=False)
-    _, labels = world.frame(0)
+    labels = world.frame(0).labels
     assert len(labels) == 1 and labels[0].track_id == 5 and labels[0].moving
     corners = np.array([[x, y, z] for x in (-0.9, 0.9) for y in (-0.75, 0.75) for z in (-2.1, 2.1)]) + [1.0, 0.9, 12]
     uv = (world.K @ corners.T).T
     uv = uv[:, :2] / uv[:, 2:]
     np.testing.assert_allclose(labels[0].box, [*uv.min(axis=0), *uv.max(axis=0)], atol=1e-9)
     hidden, _ = _car_behind_wall(wall=True)
-    assert hidden.frame(0)[1] == []
+    assert hidden.frame(0).labels == []
 
 
 @pytest.mark.parametrize(("scenario", "min_m", "max_m"), [("urban", 100, 220), ("highway", 300, 450),
@@ -196,8 +196,9 @@ def test_trajectory_option_follows_the_poses_file(tmp_path: Path) -> None:
 
 def _stereo_pnp_step_error(world: SynthWorld, k: int, drop_labelled: bool) -> tuple[float, float]:
     """(translation error, true step) of a plain ORB stereo-PnP estimate of the motion from frame k to k+1."""
-    (left, right, *_), labels0 = world.frame(k)
-    (next_left, *_), labels1 = world.frame(k + 1)
+    first, second = world.frame(k), world.frame(k + 1)
+    (left, right, *_), labels0 = first.images, first.labels
+    next_left, labels1 = second.images[0], second.labels
     orb = cv2.ORB_create(3000)
     matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
 

@@ -1,7 +1,8 @@
 """KITTI odometry folders: calib/times/labels files, the validating sequence reader and the writer.
 
 Layout: <root>/sequences/XX/{image_0..image_3}/NNNNNN.png, calib.txt, times.txt, labels/NNNNNN.txt (ours),
-and ground truth at <root>/poses/XX.txt.
+optional depth_0/, depth_1/NNNNNN.png (ours, the KITTI depth benchmark's encoding: uint16 metres × 256,
+0 = no surface), and ground truth at <root>/poses/XX.txt.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ PROJECTION_KEYS = ("P0", "P1", "P2", "P3")
 REQUIRED_PROJECTIONS = ("P0", "P1")
 IMAGE_FOLDERS = ("image_0", "image_1", "image_2", "image_3")
 LABEL_FOLDER = "labels"
+DEPTH_FOLDERS = ("depth_0", "depth_1")  # per-pixel depth of cameras 0 and 1 (also that of 2 and 3: same viewpoints)
+DEPTH_SCALE = 256.0  # uint16 value per metre, as in the KITTI depth benchmark
 
 
 def image_name(index: int) -> str:
@@ -266,6 +269,10 @@ class KittiSequence:
     def has_stereo(self) -> bool:
         return 1 in self._folders
 
+    @property
+    def has_depth(self) -> bool:
+        return all((self.path / folder).is_dir() for folder in DEPTH_FOLDERS)
+
     def frame_number(self, i: int) -> int:
         """Frame number in the whole sequence of selected frame i."""
         return self._numbers[i]
@@ -285,6 +292,19 @@ class KittiSequence:
         if image is None:
             raise DatasetError(f"{path}: cannot be read as an image (corrupt or not a PNG); re-extract it")
         return image
+
+    def depth(self, i: int, cam: int = 0) -> np.ndarray:
+        """float32 H×W depth in metres of camera 0 or 1 at selected frame i (0 = no surface, e.g. sky)."""
+        if cam not in (0, 1):
+            raise ValueError(f"depth is recorded for cameras 0 and 1, got {cam}")
+        path = self.path / DEPTH_FOLDERS[cam] / f"{image_name(self._numbers[i])}.png"
+        if not path.is_file():
+            raise DatasetError(f"{path}: depth missing; render the sequence with `kitti_synth --depth`")
+        depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if depth is None or depth.dtype != np.uint16 or depth.shape != (self.camera.height, self.camera.width):
+            raise DatasetError(f"{path}: not a {self.camera.width}x{self.camera.height} uint16 depth PNG; "
+                               "render it again with `kitti_synth --depth`")
+        return depth.astype(np.float32) / DEPTH_SCALE
 
     def labels(self, i: int) -> list[ObjectLabel]:
         """Our per-frame object labels; [] when the sequence has no labels folder."""
@@ -328,6 +348,15 @@ class KittiWriter:
             # Fast settings (run-length, level 1): encoding time would dominate synthetic rendering otherwise.
             params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
             if not cv2.imwrite(str(tmp), image, params):
+                raise DatasetError(f"{target}: cv2.imwrite failed; check free disk space and permissions")
+        return target
+
+    def write_depth(self, index: int, cam: int, depth_m: np.ndarray) -> Path:
+        """depth_{cam}/NNNNNN.png from float metres (0 = no surface): uint16, DEPTH_SCALE per metre, rounded."""
+        target = self.path / DEPTH_FOLDERS[cam] / f"{image_name(index)}.png"
+        encoded = np.rint(np.clip(depth_m, 0.0, np.iinfo(np.uint16).max / DEPTH_SCALE) * DEPTH_SCALE)
+        with atomic_path(target) as tmp:
+            if not cv2.imwrite(str(tmp), encoded.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 1]):
                 raise DatasetError(f"{target}: cv2.imwrite failed; check free disk space and permissions")
         return target
 

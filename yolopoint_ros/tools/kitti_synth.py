@@ -1,4 +1,5 @@
-"""kitti_synth: render a synthetic KITTI-format stereo sequence (images, calib, times, poses, object labels)."""
+"""kitti_synth: render a synthetic KITTI-format stereo sequence (images, calib, times, poses, object labels,
+and on request exact depth)."""
 
 from __future__ import annotations
 
@@ -30,13 +31,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", choices=SCENARIOS, default="urban")
     parser.add_argument("--trajectory", default=None, help="KITTI poses file for the camera to follow")
     parser.add_argument("--size", type=_size, default=KITTI_SIZE, help="image size WxH (default 1241x376)")
+    parser.add_argument("--depth", action="store_true",
+                        help="also write the exact depth of cameras 0 and 1 (depth_0/, depth_1/: uint16 PNG, "
+                             "metres x 256, 0 = sky), for `yolopoint_train joint --stereo/--temporal`")
     args = parser.parse_args(argv)
     try:
         trajectory = read_poses(args.trajectory) if args.trajectory else None
         frames = args.frames if args.frames is not None else (len(trajectory) if trajectory is not None else 150)
         start = time.perf_counter()
         world = build_world(args.scenario, args.seed, frames, args.size, trajectory)
-        seq_dir = write_world(world, args.out_dir, args.sequence)
+        seq_dir = write_world(world, args.out_dir, args.sequence, with_depth=args.depth)
     except YolopointError as exc:
         print(f"kitti_synth: {exc}", file=sys.stderr)
         return 2

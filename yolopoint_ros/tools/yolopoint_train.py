@@ -4,7 +4,8 @@ adaptation) and `joint` (keypoints, descriptors and objects on image pairs).
   yolopoint_train shapes runs/magicpoint --steps 20000
   yolopoint_train export runs/magicpoint/best.pth.tar IMAGES_DIR runs/points
   yolopoint_train joint runs/joint --images IMAGES_DIR --points runs/points --labels LABELS_DIR
-  yolopoint_train joint runs/synth --kitti world/sequences/20 world/sequences/21 --points runs/p20 runs/p21
+  yolopoint_train joint runs/synth --kitti world/sequences/20 world/sequences/21 --points runs/p20 runs/p21 \\
+      --stereo 0.25 --temporal 0.25
   yolopoint_train joint runs/kitti --kitti data/sequences/00 --points runs/points --init YOLOPointN.pth.tar \\
       --freeze-backbone 20 --lr 1e-4
 """
@@ -78,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--seed", type=int, default=0)
     export.add_argument("--device", default="auto")
 
-    joint = sub.add_parser("joint", help="keypoints + descriptors + objects on homography pairs")
+    joint = sub.add_parser("joint", help="keypoints + descriptors + objects on homography, stereo and temporal pairs")
     _common(joint, "Adam learning rate (default 1e-3, or 1e-4 with --init)")
     source = joint.add_mutually_exclusive_group(required=True)
     source.add_argument("--images", type=Path, help="folder of training images")
@@ -95,6 +96,13 @@ def build_parser() -> argparse.ArgumentParser:
     joint.add_argument("--w-desc", type=float, default=1.0, help="descriptor loss weight (1.0)")
     joint.add_argument("--w-obj", type=float, default=1.0, help="object loss weight (1.0)")
     joint.add_argument("--mosaic", type=float, default=0.5, help="probability of a 4-image mosaic (0.5)")
+    joint.add_argument("--stereo", type=float, default=0.0,
+                       help="fraction of pairs that are a frame's left and right views (--kitti with depth: "
+                            "kitti_synth --depth); correspondences from depth (default 0)")
+    joint.add_argument("--temporal", type=float, default=0.0,
+                       help="fraction of pairs that are one camera a few frames apart; correspondences from depth "
+                            "and the poses, moving objects masked (default 0)")
+    joint.add_argument("--max-gap", type=int, default=2, help="frames between the views of a temporal pair (2)")
     joint.add_argument("--positive-margin", type=float, default=1.0, help="m_p of the descriptor hinge (1.0)")
     joint.add_argument("--negative-margin", type=float, default=0.2, help="m_n of the descriptor hinge (0.2)")
     return parser
@@ -135,18 +143,17 @@ def run_joint(args: argparse.Namespace) -> Trainer:
     if args.kitti is not None:
         if args.names and names != list(KITTI_CLASSES):
             raise ConfigError("--names: a --kitti sequence is labelled with the KITTI classes; leave --names out")
-        if len(args.points) != len(args.kitti):
-            raise ConfigError(f"--points: give one folder per --kitti sequence ({len(args.kitti)}), "
-                              f"got {len(args.points)}")
-        source = torch.utils.data.ConcatDataset([KittiSource(seq, points)
-                                                 for seq, points in zip(args.kitti, args.points, strict=True)])
+        source = KittiSource(args.kitti, args.points)
     else:
         if len(args.points) != 1:
             raise ConfigError("--points: --images takes one keypoint folder")
         source = FolderSource(args.images, args.points[0], args.labels, len(names))
     if not 0.0 <= args.mosaic <= 1.0:
         raise ConfigError(f"--mosaic {args.mosaic}: a probability in [0, 1]")
-    dataset = PairDataset(source, args.img_size, seed=args.seed, mosaic_prob=args.mosaic)
+    if args.max_gap < 1:
+        raise ConfigError(f"--max-gap {args.max_gap}: at least 1 frame")
+    dataset = PairDataset(source, args.img_size, seed=args.seed, mosaic_prob=args.mosaic, stereo_prob=args.stereo,
+                          temporal_prob=args.temporal, max_gap=args.max_gap)
     model = init_model(args.init, names) if args.init else build_model(args.variant, len(names))
     task = JointTask(args.w_desc, args.w_obj, DescriptorLossConfig(positive_margin=args.positive_margin,
                                                                    negative_margin=args.negative_margin))

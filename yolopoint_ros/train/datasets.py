@@ -18,7 +18,8 @@ import torch
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.errors import DatasetError
-from yolopoint_ros.geometry import warp_points
+from yolopoint_ros.geometry import invert_transform, warp_points
+from yolopoint_ros.train.correspondence import boxes_mask, homography_correspondence, pixel_grid, transfer_points
 from yolopoint_ros.train.homographies import (
     DEFAULT_HOMOGRAPHY,
     HomographyConfig,
@@ -148,22 +149,88 @@ class FolderSource:
         return Sample(image, read_points(self.points_dir / f"{path.stem}.npz"), boxes)
 
 
-class KittiSource:
-    """Left images of a KITTI-layout sequence with its object labels (KITTI_CLASSES) and exported keypoints."""
+@dataclass(frozen=True)
+class ViewPair:
+    """Two views of the synthetic world and what relates them: the pose T_second_first of the second camera
+    from the first, their intrinsics K, exact depths (metres, 0 = sky) and the static pixels of each view
+    (None for a stereo pair: one instant, so moving objects are where the pose puts them)."""
 
-    def __init__(self, seq_dir: str | os.PathLike, points_dir: str | os.PathLike):
-        self.sequence = KittiSequence(seq_dir)
-        self.points_dir = Path(points_dir)
+    first: Sample
+    second: np.ndarray
+    depth_first: np.ndarray
+    depth_second: np.ndarray
+    K: np.ndarray
+    T_second_first: np.ndarray
+    static_first: np.ndarray | None
+    static_second: np.ndarray | None
+
+
+class KittiSource:
+    """Left images of KITTI-layout sequences with their object labels (KITTI_CLASSES) and exported keypoints,
+    one `points` folder per sequence; with depth (`kitti_synth --depth`) also stereo and temporal view pairs."""
+
+    def __init__(self, seq_dirs: Sequence[str | os.PathLike], points_dirs: Sequence[str | os.PathLike]):
+        if len(seq_dirs) != len(points_dirs):
+            raise DatasetError(f"--points: give one folder per --kitti sequence ({len(seq_dirs)}), "
+                               f"got {len(points_dirs)}")
+        self.sequences = [KittiSequence(seq) for seq in seq_dirs]
+        self.points_dirs = [Path(p) for p in points_dirs]
+        self._starts = np.cumsum([0] + [len(seq) for seq in self.sequences])
 
     def __len__(self) -> int:
-        return len(self.sequence)
+        return int(self._starts[-1])
 
-    def __getitem__(self, i: int) -> Sample:
-        image = self.sequence.image(i, 0)
-        boxes = self.sequence.gt_boxes(i)
+    def _locate(self, i: int) -> tuple[int, int]:
+        which = int(np.searchsorted(self._starts, i, side="right")) - 1
+        return which, i - int(self._starts[which])
+
+    def _sample(self, which: int, i: int) -> Sample:
+        sequence = self.sequences[which]
+        image = sequence.image(i, 0)
+        boxes = sequence.gt_boxes(i)
         boxes_cls = np.concatenate((boxes[:, 5:6], boxes[:, :4]), axis=1).astype(np.float32)
         return Sample(np.repeat(image[:, :, None], 3, axis=2) if image.ndim == 2 else image,
-                      read_points(self.points_dir / f"{self.sequence.image_path(i, 0).stem}.npz"), boxes_cls)
+                      read_points(self.points_dirs[which] / f"{sequence.image_path(i, 0).stem}.npz"), boxes_cls)
+
+    def __getitem__(self, i: int) -> Sample:
+        return self._sample(*self._locate(i))
+
+    def check_view_pairs(self, kind: str) -> None:
+        """Raise unless every sequence can make `kind` ('stereo' or 'temporal') pairs."""
+        for sequence in self.sequences:
+            if not sequence.has_depth:
+                raise DatasetError(f"{sequence.path}: no depth_0/ and depth_1/ for --{kind} pairs; render it with "
+                                   "`kitti_synth --depth` (or leave --{kind} at 0)".replace("{kind}", kind))
+            if kind == "stereo" and not (sequence.has_stereo and sequence.camera.is_stereo):
+                raise DatasetError(f"{sequence.path}: --stereo pairs need image_1/ and a P1 with a baseline")
+            if kind == "temporal" and (sequence.poses is None or len(sequence) < 2):
+                raise DatasetError(f"{sequence.path}: --temporal pairs need poses/{sequence.name}.txt and "
+                                   "at least 2 frames")
+
+    def view_pair(self, i: int, kind: str, rng: np.random.Generator, max_gap: int = 2) -> ViewPair:
+        """Item i with the right image of the same frame ('stereo') or its own camera up to max_gap frames
+        earlier or later ('temporal')."""
+        which, local = self._locate(i)
+        sequence = self.sequences[which]
+        first = self._sample(which, local)
+        K = sequence.camera.K
+        depth_first = sequence.depth(local, 0)
+        if kind == "stereo":
+            T_second_first = np.eye(4)
+            T_second_first[0, 3] = -sequence.camera.baseline_m
+            return ViewPair(first, sequence.image(local, 1), depth_first, sequence.depth(local, 1), K,
+                            T_second_first, None, None)
+        assert sequence.poses is not None  # check_view_pairs
+        gaps = [g for g in range(-max_gap, max_gap + 1) if g != 0 and 0 <= local + g < len(sequence)]
+        other = local + int(rng.choice(gaps))
+        T_second_first = invert_transform(sequence.poses[other]) @ sequence.poses[local]
+        hw = depth_first.shape
+
+        def static(frame: int) -> np.ndarray:
+            return boxes_mask(np.array([label.box for label in sequence.labels(frame) if label.moving]), hw)
+
+        return ViewPair(first, sequence.image(other, 0), depth_first, sequence.depth(other, 0), K, T_second_first,
+                        static(local), static(other))
 
 
 # ------------------------------------------------------------------------------------------ geometry helpers
@@ -183,22 +250,52 @@ def _clip_to_region(points_px: np.ndarray, boxes: np.ndarray,
     return points_px[keep], clipped[ok]
 
 
-def random_crop(rng: np.random.Generator, sample: Sample, out_hw: tuple[int, int]) -> Sample:
-    """Scale the image by a random factor around 1 (SCALE_JITTER), at least enough to cover out_hw (no padding,
-    which would make false keypoints), and crop at random: objects keep about the size they have at inference."""
-    h, w = sample.image.shape[:2]
+@dataclass(frozen=True)
+class CropWindow:
+    """An image scaled by scale_xy (per axis, exact after rounding the size) and cut at (left, top) to out_hw."""
+
+    scale_xy: np.ndarray
+    size_wh: tuple[int, int]
+    left: int
+    top: int
+    out_hw: tuple[int, int]
+
+    def image(self, image: np.ndarray) -> np.ndarray:
+        shrink = self.scale_xy[0] < 1
+        resized = cv2.resize(image, self.size_wh, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        return resized[self.top:self.top + self.out_hw[0], self.left:self.left + self.out_hw[1]]
+
+    def to_crop(self, points_px: np.ndarray) -> np.ndarray:
+        """Original pixels -> crop pixels (pixel centres scale about the image corner)."""
+        return (points_px + 0.5) * self.scale_xy - 0.5 - [self.left, self.top]
+
+    def to_original(self, points_px: np.ndarray) -> np.ndarray:
+        return (points_px + [self.left, self.top] + 0.5) / self.scale_xy - 0.5
+
+
+def sample_window(rng: np.random.Generator, image_hw: tuple[int, int], out_hw: tuple[int, int]) -> CropWindow:
+    """A random factor around 1 (SCALE_JITTER), at least enough to cover out_hw (no padding, which would make
+    false keypoints), and a random cut: objects keep about the size they have at inference."""
+    h, w = image_hw
     scale = max(out_hw[0] / h, out_hw[1] / w, rng.uniform(*SCALE_JITTER))
-    resized = cv2.resize(sample.image, (max(out_hw[1], round(w * scale)), max(out_hw[0], round(h * scale))),
-                         interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
-    sy, sx = resized.shape[0] - out_hw[0], resized.shape[1] - out_hw[1]
-    top, left = int(rng.integers(0, sy + 1)), int(rng.integers(0, sx + 1))
-    scale_xy = np.array([resized.shape[1] / w, resized.shape[0] / h])
-    # Exact per-axis factors (round() moved them a little); points are pixel centres, boxes pixel edges.
-    points = (sample.points_px + 0.5) * scale_xy - 0.5 - [left, top]
+    size_wh = (max(out_hw[1], round(w * scale)), max(out_hw[0], round(h * scale)))
+    top = int(rng.integers(0, size_wh[1] - out_hw[0] + 1))
+    left = int(rng.integers(0, size_wh[0] - out_hw[1] + 1))
+    return CropWindow(np.array([size_wh[0] / w, size_wh[1] / h]), size_wh, left, top, out_hw)
+
+
+def crop(window: CropWindow, sample: Sample) -> Sample:
+    """The sample seen through a crop window: points and boxes moved, the ones the cut ruined dropped."""
     boxes = sample.boxes.copy()
-    boxes[:, 1:] = boxes[:, 1:] * np.tile(scale_xy, 2) - [left, top, left, top]
-    image = resized[top:top + out_hw[0], left:left + out_hw[1]]
-    return Sample(image, *_clip_to_region(points, boxes, (0, 0, out_hw[1], out_hw[0])))
+    boxes[:, 1:] = boxes[:, 1:] * np.tile(window.scale_xy, 2) - [window.left, window.top, window.left, window.top]
+    out_h, out_w = window.out_hw
+    return Sample(window.image(sample.image), *_clip_to_region(window.to_crop(sample.points_px), boxes,
+                                                                (0, 0, out_w, out_h)))
+
+
+def random_crop(rng: np.random.Generator, sample: Sample, out_hw: tuple[int, int]) -> Sample:
+    """The sample through a random crop window (sample_window)."""
+    return crop(sample_window(rng, sample.image.shape[:2], out_hw), sample)
 
 
 def mosaic(rng: np.random.Generator, samples: Sequence[Sample], out_hw: tuple[int, int]) -> Sample:
@@ -226,27 +323,60 @@ def permuted_index(position: int, length: int, seed: int) -> int:
     return int(np.random.default_rng([seed, epoch, 7]).permutation(length)[offset])
 
 
-class PairDataset(torch.utils.data.Dataset):
-    """Image pairs related by a known random homography, with keypoint labels on both and boxes on the first.
+PAIR_KINDS = ("homography", "stereo", "temporal")
 
-    Item p (any integer >= 0; pass a step-based sampler) holds `image`, `warped` (3×H×W), `H` (3×3
-    H_warped_image), `keypoint_map`, `warped_keypoint_map`, `valid_mask`, `warped_valid_mask` (H×W) and
-    `boxes` (M×5: class_id, x_min, y_min, x_max, y_max pixels of the first image).
+
+class PairDataset(torch.utils.data.Dataset):
+    """Image pairs related by a known warp, with keypoint labels on both and boxes on the first.
+
+    Each item is, with the given probabilities, a stereo pair or a temporal pair of views of the synthetic
+    world (source: a KittiSource with depth; correspondences from depth and pose), or else an image and its
+    warp by a random homography (first image possibly a mosaic). The second image's keypoint labels are the
+    first image's, carried over by the correspondence; its valid mask holds the pixels seen in the first.
+
+    Item p (any integer >= 0; pass a step-based sampler) holds `image`, `warped` (3×H×W), `correspondence`
+    (H×W×2: each first-image pixel's (u, v) in the second), `correspondence_valid`, `keypoint_map`,
+    `warped_keypoint_map`, `valid_mask`, `warped_valid_mask` (H×W) and `boxes` (M×5: class_id, x_min, y_min,
+    x_max, y_max pixels of the first image).
     """
 
     def __init__(self, source: Sequence[Sample], out_hw: tuple[int, int], seed: int = 0, mosaic_prob: float = 0.5,
-                 homography: HomographyConfig = DEFAULT_HOMOGRAPHY, photometric: bool = True):
+                 homography: HomographyConfig = DEFAULT_HOMOGRAPHY, photometric: bool = True,
+                 stereo_prob: float = 0.0, temporal_prob: float = 0.0, max_gap: int = 2):
         if len(source) == 0:
             raise DatasetError("joint training source has no images; check --images/--kitti")
+        if stereo_prob < 0 or temporal_prob < 0 or stereo_prob + temporal_prob > 1:
+            raise DatasetError(f"--stereo {stereo_prob} and --temporal {temporal_prob}: probabilities summing to <= 1")
+        for kind, prob in (("stereo", stereo_prob), ("temporal", temporal_prob)):
+            if prob > 0:
+                if not isinstance(source, KittiSource):
+                    raise DatasetError(f"--{kind} pairs come from --kitti sequences rendered with depth, not --images")
+                source.check_view_pairs(kind)
         self.source, self.out_hw, self.seed, self.mosaic_prob = source, out_hw, seed, mosaic_prob
         self.homography, self.photometric = homography, photometric
+        self.view_probs, self.max_gap = (stereo_prob, temporal_prob), max_gap
 
     def __len__(self) -> int:
         return len(self.source)
 
     def __getitem__(self, position: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, position])
-        first = self.source[permuted_index(position, len(self.source), self.seed)]
+        index = permuted_index(position, len(self.source), self.seed)
+        draw = rng.random() if sum(self.view_probs) > 0 else 1.0
+        if draw < sum(self.view_probs):
+            kind = "stereo" if draw < self.view_probs[0] else "temporal"
+            assert isinstance(self.source, KittiSource)  # __init__
+            item = self._view_pair(rng, self.source.view_pair(index, kind, rng, self.max_gap))
+        else:
+            item = self._homography_pair(rng, index)
+        first, second = item.pop("first_bgr"), item.pop("second_bgr")
+        if self.photometric:
+            first, second = photometric_augment(rng, first), photometric_augment(rng, second)
+        return {"image": image_to_tensor(first), "warped": image_to_tensor(second),
+                **{k: torch.from_numpy(v) for k, v in item.items()}}
+
+    def _homography_pair(self, rng: np.random.Generator, index: int) -> dict[str, np.ndarray]:
+        first = self.source[index]
         if rng.random() < self.mosaic_prob:
             others = [self.source[int(i)] for i in rng.integers(0, len(self.source), 3)]
             sample = mosaic(rng, [first, *others], self.out_hw)
@@ -254,20 +384,43 @@ class PairDataset(torch.utils.data.Dataset):
             sample = random_crop(rng, first, self.out_hw)
         hw = self.out_hw
         H = sample_homography(rng, *hw, self.homography)
-        warped = warp_image(sample.image, H, hw)
-        warped_points = warp_points(sample.points_px, H)
-        image_a, image_b = sample.image, warped
-        if self.photometric:
-            image_a, image_b = photometric_augment(rng, image_a), photometric_augment(rng, image_b)
-        return {
-            "image": image_to_tensor(image_a), "warped": image_to_tensor(image_b),
-            "H": torch.from_numpy(H).float(),
-            "keypoint_map": keypoint_map(sample.points_px, hw),
-            "warped_keypoint_map": keypoint_map(warped_points, hw),
-            "valid_mask": torch.ones(hw),
-            "warped_valid_mask": torch.from_numpy(valid_mask(hw, H, hw, erode_px=2).astype(np.float32)),
-            "boxes": torch.from_numpy(sample.boxes.astype(np.float32)),
-        }
+        warped_valid = valid_mask(hw, H, hw, erode_px=2)
+        correspondence, visible = homography_correspondence(H, hw, warped_valid)
+        return {"first_bgr": sample.image, "second_bgr": warp_image(sample.image, H, hw),
+                "correspondence": correspondence, "correspondence_valid": visible.astype(np.float32),
+                "keypoint_map": keypoint_map(sample.points_px, hw).numpy(),
+                "warped_keypoint_map": keypoint_map(warp_points(sample.points_px, H), hw).numpy(),
+                "valid_mask": np.ones(hw, np.float32), "warped_valid_mask": warped_valid.astype(np.float32),
+                "boxes": sample.boxes.astype(np.float32)}
+
+    def _view_pair(self, rng: np.random.Generator, pair: ViewPair) -> dict[str, np.ndarray]:
+        """Both views through one crop window; every point carried over by depth and pose, then into the crop."""
+        hw = self.out_hw
+        window = sample_window(rng, pair.first.image.shape[:2], hw)
+        first = crop(window, pair.first)
+
+        def carry(points_crop: np.ndarray, backward: bool = False) -> tuple[np.ndarray, np.ndarray]:
+            depths = (pair.depth_second, pair.depth_first) if backward else (pair.depth_first, pair.depth_second)
+            T = invert_transform(pair.T_second_first) if backward else pair.T_second_first
+            static = pair.static_second if backward else pair.static_first
+            moved, visible = transfer_points(window.to_original(points_crop), depths[0], pair.K, T, depths[1], static)
+            moved = window.to_crop(moved)
+            return moved, visible & inside(moved, *hw)
+
+        grid = pixel_grid(hw)
+        correspondence, visible = carry(grid)
+        points, points_visible = carry(first.points_px)
+        _, seen_in_first = carry(grid, backward=True)
+        # Cells at an occlusion or sky edge are left out of L_det,warp: a label on such an edge may not carry over.
+        warped_valid = cv2.erode(seen_in_first.reshape(hw).astype(np.uint8), np.ones((3, 3), np.uint8),
+                                 borderValue=1)
+        return {"first_bgr": first.image, "second_bgr": window.image(pair.second),
+                "correspondence": correspondence.reshape(*hw, 2).astype(np.float32),
+                "correspondence_valid": visible.reshape(hw).astype(np.float32),
+                "keypoint_map": keypoint_map(first.points_px, hw).numpy(),
+                "warped_keypoint_map": keypoint_map(points[points_visible], hw).numpy(),
+                "valid_mask": np.ones(hw, np.float32), "warped_valid_mask": warped_valid.astype(np.float32),
+                "boxes": first.boxes.astype(np.float32)}
 
 
 def collate(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

@@ -9,7 +9,6 @@ import torch
 import torch.nn.functional as F
 
 from yolopoint_ros.features.postprocess import CELL, sample_descriptors
-from yolopoint_ros.geometry import warp_points
 
 # --------------------------------------------------------------------------------------------- detector
 
@@ -63,30 +62,26 @@ class DescriptorLossConfig:
 DEFAULT_DESCRIPTOR_LOSS = DescriptorLossConfig()
 
 
-def descriptor_loss(desc: torch.Tensor, warped_desc: torch.Tensor, H: torch.Tensor,
-                    warped_valid_mask: torch.Tensor | None = None,
-                    config: DescriptorLossConfig = DEFAULT_DESCRIPTOR_LOSS,
+def descriptor_loss(desc: torch.Tensor, warped_desc: torch.Tensor, correspondence: torch.Tensor,
+                    correspondence_valid: torch.Tensor, config: DescriptorLossConfig = DEFAULT_DESCRIPTOR_LOSS,
                     generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """(L_corr, L_ncorr) over a batch of dense maps B×D×h×w related by H (B×3×3, warped pixel = H · pixel).
+    """(L_corr, L_ncorr) over a batch of dense maps B×D×h×w of two images related by a correspondence map.
 
-    L_corr = mean max(0, m_p − dᵀd') over points sampled uniformly in the first image whose warp lands on a
-    valid pixel; L_ncorr = mean max(0, dᵀd'_other − m_n) over random pairs of those points lying far apart.
+    correspondence: B×H×W×2, the (u, v) in the second image of each first-image pixel; correspondence_valid:
+    B×H×W, 1 where that pixel is seen in the second image (train/correspondence.py makes both, for homography,
+    stereo and temporal pairs). L_corr = mean max(0, m_p − dᵀd') over pixels drawn uniformly among the valid
+    ones; L_ncorr = mean max(0, dᵀd'_other − m_n) over random pairs of those points lying far apart.
     """
     batch, _, h, w = desc.shape
     height, width = h * CELL, w * CELL
     corr, ncorr = [], []
     for b in range(batch):
-        uniform = torch.rand(config.num_matches, 2, device=desc.device, generator=generator)
-        points = uniform * desc.new_tensor([width - 1, height - 1])
-        warped = warp_points(points, H[b].to(points))
-        pixel = warped.round().long()
-        ok = (pixel[:, 0] >= 0) & (pixel[:, 0] < width) & (pixel[:, 1] >= 0) & (pixel[:, 1] < height)
-        if warped_valid_mask is not None:
-            u, v = pixel[:, 0].clamp(0, width - 1), pixel[:, 1].clamp(0, height - 1)
-            ok &= warped_valid_mask[b][v, u] > 0
-        if ok.sum() < 2:
+        index = torch.randint(height * width, (config.num_matches,), device=desc.device, generator=generator)
+        index = index[correspondence_valid[b].reshape(-1)[index] > 0]
+        if len(index) < 2:
             continue
-        points, warped = points[ok], warped[ok]
+        points = torch.stack((index % width, index // width), dim=1).to(desc.dtype)
+        warped = correspondence[b].reshape(-1, 2)[index].to(desc.dtype)
         d = sample_descriptors(points, desc[b])
         d_warped = sample_descriptors(warped, warped_desc[b])
         corr.append(F.relu(config.positive_margin - (d * d_warped).sum(1)))

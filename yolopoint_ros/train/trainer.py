@@ -64,7 +64,8 @@ class JointTask:
         desc, desc_warped = out["desc"].chunk(2)
         det = detector_loss(semi, batch["keypoint_map"], batch["valid_mask"])
         det_warp = detector_loss(semi_warped, batch["warped_keypoint_map"], batch["warped_valid_mask"])
-        corr, ncorr = descriptor_loss(desc, desc_warped, batch["H"], batch["warped_valid_mask"], self.descriptor)
+        corr, ncorr = descriptor_loss(desc, desc_warped, batch["correspondence"], batch["correspondence_valid"],
+                                      self.descriptor)
         detect = model.model.Detect
         obj, parts = object_loss([m[:len(images)] for m in out["objects"]], batch["targets"], detect.anchors,
                                  detect.stride, tuple(images.shape[2:]))

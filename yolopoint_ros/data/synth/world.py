@@ -36,6 +36,23 @@ def synth_projections(width: int, height: int) -> dict[str, np.ndarray]:
     return {"P0": P0, "P1": P1, "P2": P0.copy(), "P3": P1.copy()}
 
 
+@dataclass(frozen=True)
+class SynthFrame:
+    """One rendered frame: images [grey left, grey right, colour left, colour right], the left view's labels,
+    and the exact depth in metres of the left and right views (0 = nothing drawn: sky, beyond FAR_M)."""
+
+    images: list[np.ndarray]
+    labels: list[ObjectLabel]
+    depths: list[np.ndarray]
+
+
+def depth_from_inverse(inverse_depth: np.ndarray) -> np.ndarray:
+    """Metres from the renderer's inverse-depth buffer, 0 where nothing was drawn."""
+    depth = np.zeros_like(inverse_depth)
+    np.divide(1.0, inverse_depth, out=depth, where=inverse_depth > 0)
+    return depth
+
+
 @dataclass
 class SynthWorld:
     """Everything needed to render frame k: the scene (in its own frame), T_world_scene, T_world_cam0 poses."""
@@ -72,14 +89,15 @@ class SynthWorld:
         R_cam_world = T_cam_scene[:3, :3] @ invert_pose(self.T_world_scene)[:3, :3]
         return self.renderer.render(R_cam_world, placed, with_owner=cam == 0)
 
-    def frame(self, k: int) -> tuple[list[np.ndarray], list[ObjectLabel]]:
-        """Images [grey left, grey right, colour left, colour right] and labels of frame k."""
+    def frame(self, k: int) -> SynthFrame:
+        """Images, labels and depths of frame k."""
         left, right = self.render_view(k, 0), self.render_view(k, 1)
         assert left.owner is not None  # camera 0 always renders its owner buffer
         labels = frame_labels(self.K, self.T_cam_scene(k, 0), self.scene.actors, k, left.owner)
         grey_left, colour_left = self.sensor.expose(left.image, float(self.gains[k, 0]), (self.seed, 3, k, 0))
         grey_right, colour_right = self.sensor.expose(right.image, float(self.gains[k, 1]), (self.seed, 3, k, 1))
-        return [grey_left, grey_right, colour_left, colour_right], labels
+        return SynthFrame([grey_left, grey_right, colour_left, colour_right], labels,
+                          [depth_from_inverse(left.inverse_depth), depth_from_inverse(right.inverse_depth)])
 
     def trajectory_length_m(self) -> float:
         return float(np.sum(np.linalg.norm(np.diff(self.poses[:, :3, 3], axis=0), axis=1)))
@@ -117,24 +135,29 @@ def build_world(scenario: str, seed: int, num_frames: int, size: tuple[int, int]
     return SynthWorld(builder.build(), T_world_scene, poses, width, height, seed, gains)
 
 
-def write_world(world: SynthWorld, out_dir: str | os.PathLike, sequence: str = "00") -> FilePath:
-    """Render every frame into the KITTI layout under out_dir; returns the sequence folder."""
+def write_world(world: SynthWorld, out_dir: str | os.PathLike, sequence: str = "00",
+                with_depth: bool = False) -> FilePath:
+    """Render every frame into the KITTI layout under out_dir (with depth_0/ and depth_1/ if asked); returns
+    the sequence folder."""
     writer = KittiWriter(out_dir, sequence)
     writer.write_calib(world.projections)
 
-    def write_frame(k: int, images: list[np.ndarray], labels: list[ObjectLabel]) -> None:
-        for cam, image in enumerate(images):
+    def write_frame(k: int, frame: SynthFrame) -> None:
+        for cam, image in enumerate(frame.images):
             writer.write_image(k, cam, image)
-        writer.write_labels(k, labels)
+        if with_depth:
+            for cam, depth in enumerate(frame.depths):
+                writer.write_depth(k, cam, depth)
+        writer.write_labels(k, frame.labels)
 
     # PNG encoding (OpenCV, GIL released) of frame k overlaps the rendering of frame k + 1.
     with ThreadPoolExecutor(max_workers=1) as pool:
         pending = None
         for k in range(len(world)):
-            images, labels = world.frame(k)
+            frame = world.frame(k)
             if pending is not None:
                 pending.result()
-            pending = pool.submit(write_frame, k, images, labels)
+            pending = pool.submit(write_frame, k, frame)
         if pending is not None:
             pending.result()
     writer.write_times(np.arange(len(world)) / FRAME_RATE_HZ)
