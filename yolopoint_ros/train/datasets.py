@@ -200,7 +200,7 @@ class KittiSource:
         for sequence in self.sequences:
             if not sequence.has_depth:
                 raise DatasetError(f"{sequence.path}: no depth_0/ and depth_1/ for --{kind} pairs; render it with "
-                                   "`kitti_synth --depth` (or leave --{kind} at 0)".replace("{kind}", kind))
+                                   f"`kitti_synth --depth` (or leave --{kind} at 0)")
             if kind == "stereo" and not (sequence.has_stereo and sequence.camera.is_stereo):
                 raise DatasetError(f"{sequence.path}: --stereo pairs need image_1/ and a P1 with a baseline")
             if kind == "temporal" and (sequence.poses is None or len(sequence) < 2):
