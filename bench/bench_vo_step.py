@@ -24,6 +24,7 @@ from yolopoint_ros.features.classical import OrbFrontend, SiftFrontend
 from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
 from yolopoint_ros.tools import kitti_synth
+from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
 
@@ -40,7 +41,7 @@ def make_sequence(root: str, frames: int, seed: int = 1) -> KittiSequence:
 def step_rows(frontends: dict[str, object], sequence: KittiSequence, mode: str) -> list[tuple]:
     """One row per frontend: median ms per stage and in total, frames/s from the mean, and medians of counts."""
     stereo = mode == "stereo"
-    frames = [sequence.frame(i, stereo=stereo) for i in range(len(sequence))]
+    frames = [kitti_frame(sequence, i, stereo) for i in range(len(sequence))]
     pipelines = {name: VisualOdometry(fe, sequence.camera, VOConfig(mode=mode)) for name, fe in frontends.items()}
     results: dict[str, list] = {name: [] for name in pipelines}
     for frame in frames:
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {machine_description(args.device)}")
     with tempfile.TemporaryDirectory() as root:
         sequence = make_sequence(root, args.frames)
-        first = sequence.frame(0, stereo=False).left
+        first = sequence.image(0, 0)
         frontends: dict[str, object] = {"orb": OrbFrontend(num_features=2000),
                                         "sift": SiftFrontend(num_features=2000)}
         for variant in args.variants:

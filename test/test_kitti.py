@@ -23,6 +23,7 @@ from yolopoint_ros.data.kitti import (
     write_times,
 )
 from yolopoint_ros.errors import DatasetError
+from yolopoint_ros.tools.vo_offline import kitti_frame
 
 FX, CX, CY, BASELINE = 718.856, 607.1928, 185.2157, 0.537
 P0 = np.array([[FX, 0, CX, 0], [0, FX, CY, 0], [0, 0, 1, 0]], dtype=float)
@@ -108,10 +109,10 @@ def test_sequence_accessors(sequence_root: Path) -> None:
     assert boxes[0, 5] == KITTI_CLASSES.index("Car") and boxes[1, 5] == KITTI_CLASSES.index("Pedestrian")
     assert np.all(boxes[:, 4] == 1.0)
     assert seq.labels(2) == [] and seq.gt_boxes(2).shape == (0, 6)
-    frame = seq.frame(3)
+    frame = kitti_frame(seq, 3)
     assert frame.index == 3 and frame.stamp_s == pytest.approx(0.3) and frame.right is not None
     assert frame.gt_boxes is not None and len(frame.gt_boxes) == 2
-    assert seq.frame(3, stereo=False).right is None
+    assert kitti_frame(seq, 3, stereo=False).right is None
 
 
 def test_frames_slice_cuts_every_accessor(sequence_root: Path) -> None:
@@ -120,7 +121,7 @@ def test_frames_slice_cuts_every_accessor(sequence_root: Path) -> None:
     assert len(part) == 3
     np.testing.assert_allclose(part.times, [0.2, 0.3, 0.4])
     np.testing.assert_allclose(part.poses, full.poses[2:5])
-    assert part.frame(1).index == 3
+    assert kitti_frame(part, 1).index == 3
     np.testing.assert_array_equal(part.image(0, 1), full.image(2, 1))
     assert part.labels(1) == full.labels(3)
 
@@ -133,7 +134,7 @@ def test_sequence_without_labels_or_poses(sequence_root: Path) -> None:
     (sequence_root / "poses" / "04.txt").unlink()
     seq = KittiSequence(seq_dir)
     assert seq.poses is None and seq.poses_path is None
-    assert seq.labels(0) == [] and seq.frame(0).gt_boxes is None
+    assert seq.labels(0) == [] and kitti_frame(seq, 0).gt_boxes is None
 
 
 @pytest.mark.parametrize(
@@ -177,7 +178,7 @@ def test_malformed_sequence_names_the_file(sequence_root: Path, case: str, expec
     elif case == "bad_label_class":
         (seq / "labels" / "000001.txt").write_text("Spaceship 1 1 0 0 3 3\n")
     with pytest.raises(DatasetError, match=expected_in_message):
-        KittiSequence(seq).frame(1)
+        kitti_frame(KittiSequence(seq), 1)
 
 
 def test_unreadable_later_image_raises_on_access(sequence_root: Path) -> None:

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.geometry import invert_transform
-from yolopoint_ros.vo.camera import Camera
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.motion import (
     estimate_essential,

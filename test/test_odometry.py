@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from wall_world import CAMERA, FX, HEIGHT, SHIFTS_PX, STEP_M, WIDTH, black_frame, wall_frame, wall_texture
 
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.classical import OrbFrontend
-from yolopoint_ros.vo.camera import Camera
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, TrackingState

@@ -6,7 +6,7 @@ Depths, steps and baseline make every image shift by whole pixels, so images are
 import cv2
 import numpy as np
 
-from yolopoint_ros.vo.camera import Camera
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.vo.types import Frame
 
 WIDTH, HEIGHT = 320, 240

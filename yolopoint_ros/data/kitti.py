@@ -15,12 +15,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.poses import read_poses, write_poses
 from yolopoint_ros.errors import DatasetError
-from yolopoint_ros.vo.camera import Camera
-from yolopoint_ros.vo.types import Frame
 
 PROJECTION_KEYS = ("P0", "P1", "P2", "P3")
 REQUIRED_PROJECTIONS = ("P0", "P1")
@@ -315,16 +314,6 @@ class KittiSequence:
     def gt_boxes(self, i: int) -> np.ndarray:
         """M×6 float32 ground-truth boxes (score 1.0, class_id in KITTI_CLASSES) of selected frame i."""
         return labels_to_boxes(self.labels(i))
-
-    def frame(self, i: int, stereo: bool = True) -> Frame:
-        """The VO engine's input for selected frame i (right image when stereo, gt boxes when labelled)."""
-        return Frame(
-            stamp_s=float(self.times[i]),
-            left=self.image(i, 0),
-            right=self.image(i, 1) if stereo else None,
-            gt_boxes=self.gt_boxes(i) if self.has_labels else None,
-            index=self._numbers[i],
-        )
 
 
 # --------------------------------------------------------------------------------------------- writer

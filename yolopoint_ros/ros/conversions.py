@@ -8,10 +8,10 @@ from geometry_msgs.msg import Pose
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.errors import InputError
 from yolopoint_ros.features.base import BOX_COLUMNS, Features
 from yolopoint_ros.geometry import quaternion_xyzw
-from yolopoint_ros.vo.camera import Camera
 
 # Channels per supported 8-bit encoding; the node hands mono as H×W and colour as H×W×3 BGR.
 _CHANNELS = {"mono8": 1, "bgr8": 3, "rgb8": 3}

@@ -27,6 +27,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, InputError, YolopointError
 from yolopoint_ros.geometry import rotation_vector
@@ -55,7 +56,6 @@ from yolopoint_ros.ros.parameters import (
     yolopoint_settings_from,
 )
 from yolopoint_ros.ros.stereo_sync import StereoPairer
-from yolopoint_ros.vo.camera import Camera
 from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, FrameResult
 

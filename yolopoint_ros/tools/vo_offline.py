@@ -19,10 +19,17 @@ from yolopoint_ros.features.yolopoint_config import parse_settings
 from yolopoint_ros.progress import ProgressBar
 from yolopoint_ros.vo.config import BOX_SOURCES, MODES, SCALE_SOURCES, VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
-from yolopoint_ros.vo.types import FrameResult
+from yolopoint_ros.vo.types import Frame, FrameResult
 
 CSV_COLUMNS = ("frame", "stamp_s", "state", "frontend_ms", "filter_ms", "matching_ms", "pose_ms", "keypoints",
                "dynamic_removed", "matches", "inliers")
+
+
+def kitti_frame(sequence: KittiSequence, i: int, stereo: bool = True) -> Frame:
+    """The VO engine's input for selected frame i of a sequence (right image when stereo, gt boxes when labelled)."""
+    return Frame(stamp_s=float(sequence.times[i]), left=sequence.image(i, 0),
+                 right=sequence.image(i, 1) if stereo else None,
+                 gt_boxes=sequence.gt_boxes(i) if sequence.has_labels else None, index=sequence.frame_number(i))
 
 
 def parse_frames(text: str | None) -> slice | None:
@@ -100,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     with TrajectoryWriter(args.output) as trajectory:
         progress = ProgressBar(len(sequence), "vo_offline", "frames", enabled=not args.no_progress)
         for i in range(len(sequence)):
-            result = vo.process(sequence.frame(i, stereo=stereo), None if gt_steps is None else gt_steps[i])
+            result = vo.process(kitti_frame(sequence, i, stereo), None if gt_steps is None else gt_steps[i])
             trajectory.write(result.T_world_cam, result.stamp_s)
             results.append(_row(result))
             progress.update(i + 1)

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.geometry import invert_transform
-from yolopoint_ros.vo.camera import Camera
 from yolopoint_ros.vo.config import VOConfig
 
 _ESSENTIAL_METHODS = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC}

@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
-from yolopoint_ros.vo.camera import Camera
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 from yolopoint_ros.vo.matching import Matches, match_features

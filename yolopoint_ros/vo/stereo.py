@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from yolopoint_ros.vo.camera import Camera
+from yolopoint_ros.camera import Camera
 from yolopoint_ros.vo.config import VOConfig
 
 
