@@ -1,6 +1,7 @@
 """GPU benchmark in one call: bench_frontend's tables on CUDA for fp32 and fp16 (N and S, mono and the stereo pair
-in one batch), the whole frontend against ORB/SIFT, the full VO iteration (stereo, kitti_synth) and the joint
-network against two networks, with the issue's GPU targets checked. Prints "no CUDA" and exits 0 without a GPU.
+in one batch), the whole frontend against ORB/SIFT, the full VO iteration (stereo, kitti_synth, the bundled N) and
+the joint network against two networks, with the issue's GPU targets checked.
+Prints "no CUDA" and exits 0 without a GPU.
 
     python bench/bench_gpu.py [--rounds 20] [--frames 20]       # on a CUDA machine, ~2 minutes
     python bench/bench_gpu.py --device cpu --rounds 1 --frames 4  # dry run of the same code on the CPU
@@ -27,6 +28,7 @@ from bench_vo_step import make_sequence, step_rows
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.features.classical import OrbFrontend, SiftFrontend
+from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
 from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 
@@ -72,23 +74,27 @@ def main(argv: list[str] | None = None) -> int:
                 ("frontend", "input", "ms", "calls/s", "vs orb", "keypoints"), rows)
     s_stereo = [float(r[2]) for r in rows if r[0].startswith("yolopoint-s") and r[1] == "stereo"]
 
+    # The VO iteration needs real matches (random weights give thousands of outlier keypoints and a RANSAC on
+    # them): the bundled trained N, the one trained model there is.
+    vo_frontends: dict[str, object] = {"orb": frontends["orb"]}
+    for fp16 in (False, True):
+        vo_frontends[f"bundled yolopoint-n {'fp16' if fp16 else 'fp32'}"] = make_frontend(
+            "yolopoint", device=args.device, yolopoint_settings={"fp16": fp16})
     with tempfile.TemporaryDirectory() as root:
-        sequence = make_sequence(root, args.frames)
-        vo_frontends = {k: v for k, v in frontends.items() if k == "orb" or k.startswith("yolopoint-")}
-        vo = step_rows(vo_frontends, sequence, "stereo")
+        vo = step_rows(vo_frontends, make_sequence(root, args.frames), "stereo")
     print_table(f"Full stereo VO iteration on {device.type} (kitti_synth {args.frames} frames; ms medians)",
                 ("frontend", "mode", "frontend ms", "filter ms", "matching ms", "pose ms", "total ms", "frames/s",
                  "vs orb", "keypoints", "inliers", "states"), vo)
-    vo_s = [float(r[6]) for r in vo if r[0].startswith("yolopoint-s")]
+    vo_iteration = [float(r[6]) for r in vo if r[0].startswith("bundled")]
 
     print_table(f"Joint network vs keypoint network + detector on {device.type} ({'fp16' if cuda else 'fp32'})",
                 ("width", "input", "network", "ms", "vs two"),
                 joint_rows(args.variants, pair, device, args.rounds, half=cuda, sync=sync))
-    if s_stereo and vo_s:
-        print(f"\ntargets: S frontend on a stereo pair {min(s_stereo):.1f} ms (target <= {TARGET_S_STEREO_MS} ms: "
-              f"{'met' if min(s_stereo) <= TARGET_S_STEREO_MS else 'not met'}); full VO iteration "
-              f"{min(vo_s):.1f} ms (target <= {TARGET_VO_ITERATION_MS} ms: "
-              f"{'met' if min(vo_s) <= TARGET_VO_ITERATION_MS else 'not met'})")
+    if s_stereo:
+        print(f"\ntarget: S frontend on a stereo pair {min(s_stereo):.1f} ms (<= {TARGET_S_STEREO_MS} ms: "
+              f"{'met' if min(s_stereo) <= TARGET_S_STEREO_MS else 'not met'})")
+    print(f"target: full stereo VO iteration, bundled N {min(vo_iteration):.1f} ms (<= {TARGET_VO_ITERATION_MS} ms: "
+          f"{'met' if min(vo_iteration) <= TARGET_VO_ITERATION_MS else 'not met'})")
     if cuda:
         print(f"peak GPU memory {torch.cuda.max_memory_allocated() / 2**20:.0f} MiB")
     print(f"peak RSS {peak_rss_mb():.0f} MiB")
