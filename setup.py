@@ -16,6 +16,7 @@ CONSOLE_SCRIPTS = [
     "kitti_eval = yolopoint_ros.tools.kitti_eval:main",
     "hpatches_eval = yolopoint_ros.tools.hpatches_eval:main",
     "detection_eval = yolopoint_ros.tools.detection_eval:main",
+    "view_pair_eval = yolopoint_ros.tools.view_pair_eval:main",
     "yolopoint_weights = yolopoint_ros.tools.yolopoint_weights:main",
     "yolopoint_train = yolopoint_ros.tools.yolopoint_train:main",
     "yolopoint_demo = yolopoint_ros.tools.demo:main",

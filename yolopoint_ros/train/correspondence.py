@@ -7,9 +7,13 @@ pixels that are visible in the second image (inside it, not occluded there, and 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from yolopoint_ros.geometry import warp_points
+from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.errors import DatasetError
+from yolopoint_ros.geometry import invert_transform, warp_points
 from yolopoint_ros.train.homographies import inside
 
 # A transferred point is visible in the second view when the depth there agrees within this fraction: the
@@ -71,3 +75,62 @@ def boxes_mask(boxes: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     for x0, y0, x1, y1 in np.asarray(boxes, np.float64).reshape(-1, 4):
         static[max(int(np.floor(y0)), 0):int(np.ceil(y1)) + 1, max(int(np.floor(x0)), 0):int(np.ceil(x1)) + 1] = False
     return static
+
+
+VIEW_KINDS = ("stereo", "temporal")
+
+
+@dataclass(frozen=True)
+class Views:
+    """Two grey views of a sequence rendered with depth and what relates them: the pose T_second_first of the
+    second camera from the first, their intrinsics K, exact depths (metres, 0 = sky) and the static pixels of
+    each (None for a stereo pair: one instant, so moving objects are where the pose puts them)."""
+
+    first: np.ndarray
+    second: np.ndarray
+    depth_first: np.ndarray
+    depth_second: np.ndarray
+    K: np.ndarray
+    T_second_first: np.ndarray
+    static_first: np.ndarray | None
+    static_second: np.ndarray | None
+
+    def carry(self, points_px: np.ndarray, backward: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """transfer_points from the first view to the second (or back): positions and visibility flags."""
+        if backward:
+            return transfer_points(points_px, self.depth_second, self.K, invert_transform(self.T_second_first),
+                                   self.depth_first, self.static_second)
+        return transfer_points(points_px, self.depth_first, self.K, self.T_second_first, self.depth_second,
+                               self.static_first)
+
+
+def check_views(sequence: KittiSequence, kind: str) -> None:
+    """Raise unless the sequence can make `kind` ('stereo' or 'temporal') views."""
+    if kind not in VIEW_KINDS:
+        raise ValueError(f"view kind must be one of {VIEW_KINDS}, got {kind!r}")
+    if not sequence.has_depth:
+        raise DatasetError(f"{sequence.path}: no depth_0/ and depth_1/ for {kind} pairs; render it with "
+                           "`kitti_synth --depth`")
+    if kind == "stereo" and not (sequence.has_stereo and sequence.camera.is_stereo):
+        raise DatasetError(f"{sequence.path}: stereo pairs need image_1/ and a P1 with a baseline")
+    if kind == "temporal" and (sequence.poses is None or len(sequence) < 2):
+        raise DatasetError(f"{sequence.path}: temporal pairs need poses/{sequence.name}.txt and at least 2 frames")
+
+
+def sequence_views(sequence: KittiSequence, i: int, kind: str, other: int | None = None) -> Views:
+    """Frame i's left view with its right view ('stereo') or with the left view of frame `other` ('temporal');
+    check_views first. Moving objects are masked by the boxes of their labels."""
+    K, depth_first = sequence.camera.K, sequence.depth(i, 0)
+    if kind == "stereo":
+        T_second_first = np.eye(4)
+        T_second_first[0, 3] = -sequence.camera.baseline_m
+        return Views(sequence.image(i, 0), sequence.image(i, 1), depth_first, sequence.depth(i, 1), K,
+                     T_second_first, None, None)
+    assert sequence.poses is not None and other is not None  # check_views; temporal pairs name the other frame
+    hw = depth_first.shape
+
+    def static(frame: int) -> np.ndarray:
+        return boxes_mask(np.array([label.box for label in sequence.labels(frame) if label.moving]), hw)
+
+    return Views(sequence.image(i, 0), sequence.image(other, 0), depth_first, sequence.depth(other, 0), K,
+                 invert_transform(sequence.poses[other]) @ sequence.poses[i], static(i), static(other))

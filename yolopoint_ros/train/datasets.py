@@ -18,8 +18,14 @@ import torch
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.errors import DatasetError
-from yolopoint_ros.geometry import invert_transform, warp_points
-from yolopoint_ros.train.correspondence import boxes_mask, homography_correspondence, pixel_grid, transfer_points
+from yolopoint_ros.geometry import warp_points
+from yolopoint_ros.train.correspondence import (
+    Views,
+    check_views,
+    homography_correspondence,
+    pixel_grid,
+    sequence_views,
+)
 from yolopoint_ros.train.homographies import (
     DEFAULT_HOMOGRAPHY,
     HomographyConfig,
@@ -149,22 +155,6 @@ class FolderSource:
         return Sample(image, read_points(self.points_dir / f"{path.stem}.npz"), boxes)
 
 
-@dataclass(frozen=True)
-class ViewPair:
-    """Two views of the synthetic world and what relates them: the pose T_second_first of the second camera
-    from the first, their intrinsics K, exact depths (metres, 0 = sky) and the static pixels of each view
-    (None for a stereo pair: one instant, so moving objects are where the pose puts them)."""
-
-    first: Sample
-    second: np.ndarray
-    depth_first: np.ndarray
-    depth_second: np.ndarray
-    K: np.ndarray
-    T_second_first: np.ndarray
-    static_first: np.ndarray | None
-    static_second: np.ndarray | None
-
-
 class KittiSource:
     """Left images of KITTI-layout sequences with their object labels (KITTI_CLASSES) and exported keypoints,
     one `points` folder per sequence; with depth (`kitti_synth --depth`) also stereo and temporal view pairs."""
@@ -198,39 +188,18 @@ class KittiSource:
     def check_view_pairs(self, kind: str) -> None:
         """Raise unless every sequence can make `kind` ('stereo' or 'temporal') pairs."""
         for sequence in self.sequences:
-            if not sequence.has_depth:
-                raise DatasetError(f"{sequence.path}: no depth_0/ and depth_1/ for --{kind} pairs; render it with "
-                                   f"`kitti_synth --depth` (or leave --{kind} at 0)")
-            if kind == "stereo" and not (sequence.has_stereo and sequence.camera.is_stereo):
-                raise DatasetError(f"{sequence.path}: --stereo pairs need image_1/ and a P1 with a baseline")
-            if kind == "temporal" and (sequence.poses is None or len(sequence) < 2):
-                raise DatasetError(f"{sequence.path}: --temporal pairs need poses/{sequence.name}.txt and "
-                                   "at least 2 frames")
+            check_views(sequence, kind)
 
-    def view_pair(self, i: int, kind: str, rng: np.random.Generator, max_gap: int = 2) -> ViewPair:
-        """Item i with the right image of the same frame ('stereo') or its own camera up to max_gap frames
-        earlier or later ('temporal')."""
+    def view_pair(self, i: int, kind: str, rng: np.random.Generator, max_gap: int = 2) -> tuple[Sample, Views]:
+        """Item i with the right view of the same frame ('stereo') or the left view up to max_gap frames earlier
+        or later ('temporal')."""
         which, local = self._locate(i)
         sequence = self.sequences[which]
-        first = self._sample(which, local)
-        K = sequence.camera.K
-        depth_first = sequence.depth(local, 0)
-        if kind == "stereo":
-            T_second_first = np.eye(4)
-            T_second_first[0, 3] = -sequence.camera.baseline_m
-            return ViewPair(first, sequence.image(local, 1), depth_first, sequence.depth(local, 1), K,
-                            T_second_first, None, None)
-        assert sequence.poses is not None  # check_view_pairs
-        gaps = [g for g in range(-max_gap, max_gap + 1) if g != 0 and 0 <= local + g < len(sequence)]
-        other = local + int(rng.choice(gaps))
-        T_second_first = invert_transform(sequence.poses[other]) @ sequence.poses[local]
-        hw = depth_first.shape
-
-        def static(frame: int) -> np.ndarray:
-            return boxes_mask(np.array([label.box for label in sequence.labels(frame) if label.moving]), hw)
-
-        return ViewPair(first, sequence.image(other, 0), depth_first, sequence.depth(other, 0), K, T_second_first,
-                        static(local), static(other))
+        other = None
+        if kind == "temporal":
+            gaps = [g for g in range(-max_gap, max_gap + 1) if g != 0 and 0 <= local + g < len(sequence)]
+            other = local + int(rng.choice(gaps))
+        return self._sample(which, local), sequence_views(sequence, local, kind, other)
 
 
 # ------------------------------------------------------------------------------------------ geometry helpers
@@ -366,7 +335,7 @@ class PairDataset(torch.utils.data.Dataset):
         if draw < sum(self.view_probs):
             kind = "stereo" if draw < self.view_probs[0] else "temporal"
             assert isinstance(self.source, KittiSource)  # __init__
-            item = self._view_pair(rng, self.source.view_pair(index, kind, rng, self.max_gap))
+            item = self._view_pair(rng, *self.source.view_pair(index, kind, rng, self.max_gap))
         else:
             item = self._homography_pair(rng, index)
         first, second = item.pop("first_bgr"), item.pop("second_bgr")
@@ -393,17 +362,14 @@ class PairDataset(torch.utils.data.Dataset):
                 "valid_mask": np.ones(hw, np.float32), "warped_valid_mask": warped_valid.astype(np.float32),
                 "boxes": sample.boxes.astype(np.float32)}
 
-    def _view_pair(self, rng: np.random.Generator, pair: ViewPair) -> dict[str, np.ndarray]:
+    def _view_pair(self, rng: np.random.Generator, sample: Sample, views: Views) -> dict[str, np.ndarray]:
         """Both views through one crop window; every point carried over by depth and pose, then into the crop."""
         hw = self.out_hw
-        window = sample_window(rng, pair.first.image.shape[:2], hw)
-        first = crop(window, pair.first)
+        window = sample_window(rng, sample.image.shape[:2], hw)
+        first = crop(window, sample)
 
         def carry(points_crop: np.ndarray, backward: bool = False) -> tuple[np.ndarray, np.ndarray]:
-            depths = (pair.depth_second, pair.depth_first) if backward else (pair.depth_first, pair.depth_second)
-            T = invert_transform(pair.T_second_first) if backward else pair.T_second_first
-            static = pair.static_second if backward else pair.static_first
-            moved, visible = transfer_points(window.to_original(points_crop), depths[0], pair.K, T, depths[1], static)
+            moved, visible = views.carry(window.to_original(points_crop), backward)
             moved = window.to_crop(moved)
             return moved, visible & inside(moved, *hw)
 
@@ -414,7 +380,7 @@ class PairDataset(torch.utils.data.Dataset):
         # Cells at an occlusion or sky edge are left out of L_det,warp: a label on such an edge may not carry over.
         warped_valid = cv2.erode(seen_in_first.reshape(hw).astype(np.uint8), np.ones((3, 3), np.uint8),
                                  borderValue=1)
-        return {"first_bgr": first.image, "second_bgr": window.image(pair.second),
+        return {"first_bgr": first.image, "second_bgr": window.image(views.second),
                 "correspondence": correspondence.reshape(*hw, 2).astype(np.float32),
                 "correspondence_valid": visible.reshape(hw).astype(np.float32),
                 "keypoint_map": keypoint_map(first.points_px, hw).numpy(),
