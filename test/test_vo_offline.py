@@ -72,6 +72,8 @@ def test_mono_with_ground_truth_scale_states_its_scale_source(wall_sequence, tmp
     (["--yolopoint", "nms=3"], "write NAME=VALUE with NAME one of detection_threshold"),
     (["--yolopoint", "nms_radius=wide"], "nms_radius takes a int"),
     (["--frames", "50:60"], "select no frame"),
+    (["--frontend", "orb", "--yolopoint", "nms_radius=8"], "configure the yolopoint frontend, not orb"),
+    (["--frontend", "sift", "--weights", "w.pth.tar"], "configure the yolopoint frontend, not sift"),
 ])
 def test_errors_name_the_fix(wall_sequence, tmp_path, capsys, extra, message):
     assert main([str(wall_sequence), "--output", str(tmp_path / "t.txt"), *extra]) == 2

@@ -92,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
         gt_steps = np.concatenate([[0.0], np.linalg.norm(np.diff(positions, axis=0), axis=1)])
 
     frontend_name = args.frontend or DEFAULT_FRONTEND
+    if frontend_name != "yolopoint" and (args.weights or args.yolopoint):
+        raise ConfigError(f"--weights and --yolopoint configure the yolopoint frontend, not {frontend_name}: "
+                          "drop them or use --frontend yolopoint")
     frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features,
                              parse_settings(args.yolopoint))
     config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale)
