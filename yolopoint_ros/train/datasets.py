@@ -20,6 +20,7 @@ from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.errors import DatasetError
 from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.train.correspondence import (
+    VIEW_KINDS,
     Views,
     check_views,
     homography_correspondence,
@@ -29,6 +30,7 @@ from yolopoint_ros.train.correspondence import (
 from yolopoint_ros.train.homographies import (
     DEFAULT_HOMOGRAPHY,
     HomographyConfig,
+    erode_mask,
     inside,
     sample_homography,
     valid_mask,
@@ -174,9 +176,10 @@ class KittiSource:
         which = int(np.searchsorted(self._starts, i, side="right")) - 1
         return which, i - int(self._starts[which])
 
-    def _sample(self, which: int, i: int) -> Sample:
+    def _sample(self, which: int, i: int, image: np.ndarray | None = None) -> Sample:
+        """Frame i of sequence `which`; `image` is its left image when the caller has already read it."""
         sequence = self.sequences[which]
-        image = sequence.image(i, 0)
+        image = sequence.image(i, 0) if image is None else image
         boxes = sequence.gt_boxes(i)
         boxes_cls = np.concatenate((boxes[:, 5:6], boxes[:, :4]), axis=1).astype(np.float32)
         return Sample(np.repeat(image[:, :, None], 3, axis=2) if image.ndim == 2 else image,
@@ -199,7 +202,8 @@ class KittiSource:
         if kind == "temporal":
             gaps = [g for g in range(-max_gap, max_gap + 1) if g != 0 and 0 <= local + g < len(sequence)]
             other = local + int(rng.choice(gaps))
-        return self._sample(which, local), sequence_views(sequence, local, kind, other)
+        views = sequence_views(sequence, local, kind, other)
+        return self._sample(which, local, views.first), views
 
 
 # ------------------------------------------------------------------------------------------ geometry helpers
@@ -292,9 +296,6 @@ def permuted_index(position: int, length: int, seed: int) -> int:
     return int(np.random.default_rng([seed, epoch, 7]).permutation(length)[offset])
 
 
-PAIR_KINDS = ("homography", "stereo", "temporal")
-
-
 class PairDataset(torch.utils.data.Dataset):
     """Image pairs related by a known warp, with keypoint labels on both and boxes on the first.
 
@@ -316,7 +317,7 @@ class PairDataset(torch.utils.data.Dataset):
             raise DatasetError("joint training source has no images; check --images/--kitti")
         if stereo_prob < 0 or temporal_prob < 0 or stereo_prob + temporal_prob > 1:
             raise DatasetError(f"--stereo {stereo_prob} and --temporal {temporal_prob}: probabilities summing to <= 1")
-        for kind, prob in (("stereo", stereo_prob), ("temporal", temporal_prob)):
+        for kind, prob in zip(VIEW_KINDS, (stereo_prob, temporal_prob), strict=True):
             if prob > 0:
                 if not isinstance(source, KittiSource):
                     raise DatasetError(f"--{kind} pairs come from --kitti sequences rendered with depth, not --images")
@@ -378,8 +379,7 @@ class PairDataset(torch.utils.data.Dataset):
         points, points_visible = carry(first.points_px)
         _, seen_in_first = carry(grid, backward=True)
         # Cells at an occlusion or sky edge are left out of L_det,warp: a label on such an edge may not carry over.
-        warped_valid = cv2.erode(seen_in_first.reshape(hw).astype(np.uint8), np.ones((3, 3), np.uint8),
-                                 borderValue=1)
+        warped_valid = erode_mask(seen_in_first.reshape(hw).astype(np.uint8), 1)
         return {"first_bgr": first.image, "second_bgr": window.image(views.second),
                 "correspondence": correspondence.reshape(*hw, 2).astype(np.float32),
                 "correspondence_valid": visible.reshape(hw).astype(np.float32),

@@ -80,7 +80,11 @@ def warp_image(image: np.ndarray, H: np.ndarray, out_hw: tuple[int, int],
 
 def valid_mask(in_hw: tuple[int, int], H: np.ndarray, out_hw: tuple[int, int], erode_px: int = 0) -> np.ndarray:
     """uint8 out_hw mask, 1 where the warped pixel comes from inside the input image, eroded by erode_px."""
-    mask = warp_image(np.ones(in_hw, np.uint8), H, out_hw, cv2.INTER_NEAREST)
-    if erode_px > 0:
-        mask = cv2.erode(mask, np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8), borderValue=1)
-    return mask
+    return erode_mask(warp_image(np.ones(in_hw, np.uint8), H, out_hw, cv2.INTER_NEAREST), erode_px)
+
+
+def erode_mask(mask: np.ndarray, erode_px: int) -> np.ndarray:
+    """uint8 mask with every 0 grown by erode_px (a (2r+1)² square); the image border counts as valid."""
+    if erode_px <= 0:
+        return mask
+    return cv2.erode(mask, np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8), borderValue=1)
