@@ -15,10 +15,16 @@ yolopoint_vo:
     input_qos: "sensor_data"
     # left/right images kept while waiting for the other image of a stamp
     stereo_queue_size: 10
-    # frame_id of ~/odometry and ~/path
+    # frame_id of ~/odometry, ~/path and the parent of /tf
     odom_frame: "odom"
-    # child_frame_id of ~/odometry; empty = the image's frame_id
-    base_frame: ""
+    # the robot's body frame (REP-105): child_frame_id of ~/odometry and /tf, parent of the camera frame (the image's frame_id) on /tf_static
+    base_frame: "base_link"
+    # publish odom_frame -> base_frame on /tf per frame and base_frame -> camera on /tf_static
+    publish_tf: true
+    # mounting base_frame -> camera: the camera's position (m) in base_frame axes
+    camera_mount_xyz: [0.0, 0.0, 0.0]
+    # mounting base_frame -> camera: roll, pitch, yaw (rad) of the camera's body axes (x forward) in base_frame axes; the optical rotation (z forward) is added
+    camera_mount_rpy: [0.0, 0.0, 0.0]
     # poses kept in ~/path (oldest dropped first)
     path_length: 1000
     # KITTI poses file (T_world_cam, camera axes) written and flushed per frame; restarted on reset; empty = none

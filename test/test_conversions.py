@@ -4,26 +4,22 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sensor_msgs.msg import CameraInfo, Image, PointField
+from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 
 from yolopoint_ros.errors import InputError
-from yolopoint_ros.features.base import Features
 from yolopoint_ros.geometry import quaternion_xyzw, rotation_vector
 from yolopoint_ros.ros.conversions import (
-    R_BODY_CAM,
-    cam_to_body,
     camera_from_info,
     copy_header,
-    detections_to_pointcloud2,
     image_to_numpy,
-    keypoints_to_pointcloud2,
     numpy_to_image,
     pointcloud2_to_structured,
     pose_from_matrix,
-    rotate_covariance,
     structured_to_pointcloud2,
+    transform_from_matrix,
 )
+from yolopoint_ros.ros.frames import R_BODY_OPTICAL, base_motion, mount_transform, rotate_covariance
 
 CHANNELS = {"mono8": 1, "bgr8": 3, "rgb8": 3}
 
@@ -122,28 +118,6 @@ def test_pointcloud2_reader_skips_row_padding_and_reports_nan_as_not_dense():
     np.testing.assert_array_equal(back["x"], points["x"])
 
 
-def test_keypoints_and_detections_tables_have_the_topic_api_fields():
-    rng = np.random.default_rng(0)
-    features = Features(rng.uniform(0, 100, (5, 2)).astype(np.float32), rng.uniform(size=5).astype(np.float32),
-                        rng.integers(0, 256, (5, 32), dtype=np.uint8), np.zeros((0, 6), np.float32), binary=True)
-    header = Header(frame_id="cam")
-    cloud = keypoints_to_pointcloud2(features, np.arange(5, dtype=np.int32), header)
-    layout = [(f.name, f.datatype, f.count) for f in cloud.fields]
-    assert layout == [("u", PointField.FLOAT32, 1), ("v", PointField.FLOAT32, 1), ("score", PointField.FLOAT32, 1),
-                      ("track_id", PointField.INT32, 1), ("descriptor", PointField.FLOAT32, 256)]
-    back = pointcloud2_to_structured(cloud)
-    np.testing.assert_array_equal(back["u"], features.keypoints_px[:, 0])
-    # Unpacked bits: squared L2 between two descriptors = Hamming distance of the packed bytes.
-    hamming = int(np.unpackbits(features.descriptors[0] ^ features.descriptors[1]).sum())
-    assert np.sum((back["descriptor"][0] - back["descriptor"][1]) ** 2) == hamming
-
-    boxes = np.array([[1, 2, 30, 40, 0.9, 1], [5, 6, 7, 8, 0.5, 0]], np.float32)
-    table = pointcloud2_to_structured(detections_to_pointcloud2(boxes, np.array([True, False]), header))
-    assert table.dtype.names == ("x_min", "y_min", "x_max", "y_max", "score", "class_id", "dynamic")
-    assert table["class_id"].tolist() == [1, 0] and table["dynamic"].tolist() == [1, 0]
-    assert table["x_max"].tolist() == [30.0, 7.0]
-
-
 def stereo_infos(fx=718.856, baseline=0.537, width=1241, height=376):
     left, right = CameraInfo(width=width, height=height), CameraInfo(width=width, height=height)
     P = np.array([[fx, 0, 607.19, 0], [0, fx, 185.22, 0], [0, 0, 1, 0]], float)
@@ -185,7 +159,7 @@ def test_camera_moving_forward_and_turning_left_is_rep103_plus_x_and_plus_yaw():
     T_world_cam[:3, 3] = [0.0, 0.0, 2.0]  # camera z forward
     # Turning left = rotating about the camera's -y axis (y points down).
     T_world_cam[:3, :3] = rotation_about(np.array([0.0, -1.0, 0.0]), 0.3)
-    T_odom_base = cam_to_body(T_world_cam)
+    T_odom_base = base_motion(T_world_cam, mount_transform((0, 0, 0), (0, 0, 0)))
     np.testing.assert_allclose(T_odom_base[:3, 3], [2.0, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(rotation_vector(T_odom_base[:3, :3]), [0.0, 0.0, 0.3], atol=1e-12)
     pose = pose_from_matrix(T_odom_base)
@@ -207,7 +181,15 @@ def test_quaternion_and_rotation_vector_agree_with_the_rotation(axis, angle):
 
 def test_rotate_covariance_moves_camera_z_variance_to_body_x():
     covariance = np.diag([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
-    np.testing.assert_allclose(np.diag(rotate_covariance(covariance, R_BODY_CAM)), [3, 1, 2, 6, 4, 5])
+    np.testing.assert_allclose(np.diag(rotate_covariance(covariance, R_BODY_OPTICAL)), [3, 1, 2, 6, 4, 5])
+
+
+def test_transform_from_matrix_holds_the_translation_and_the_rotation():
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = rotation_about(np.array([0.0, 0.0, 1.0]), 0.5), [1.0, -2.0, 3.0]
+    transform = transform_from_matrix(T)
+    assert (transform.translation.x, transform.translation.y, transform.translation.z) == (1.0, -2.0, 3.0)
+    assert transform.rotation.z == pytest.approx(np.sin(0.25)) and transform.rotation.w == pytest.approx(np.cos(0.25))
 
 
 def test_copy_header_is_a_new_object_with_the_same_stamp():

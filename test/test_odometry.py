@@ -3,7 +3,18 @@ dynamic filtering, input errors."""
 
 import numpy as np
 import pytest
-from wall_world import CAMERA, FX, HEIGHT, SHIFTS_PX, STEP_M, WIDTH, black_frame, wall_frame, wall_texture
+from wall_world import (
+    CAMERA,
+    FX,
+    HEIGHT,
+    SHIFTS_PX,
+    STEP_M,
+    WALL_DEPTHS_M,
+    WIDTH,
+    black_frame,
+    wall_frame,
+    wall_texture,
+)
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.errors import ConfigError, InputError
@@ -32,6 +43,25 @@ def test_stereo_vo_follows_the_sliding_rig(texture):
         np.testing.assert_allclose(result.T_world_cam[:3, 3], [k * STEP_M, 0, 0], atol=0.02)
         assert set(result.timings_ms) == {"frontend", "filter", "matching", "pose"}
         assert np.all(np.isfinite(result.covariance)) and result.covariance.shape == (6, 6)
+
+
+def test_stereo_points_lie_on_their_walls_and_the_inlier_mask_marks_the_poses_inliers(texture):
+    vo = make_vo()
+    results = [vo.process(wall_frame(texture, k)) for k in range(3)]
+    for result in results:
+        has_point = np.isfinite(result.points_cam).all(axis=1)
+        points, keypoints = result.points_cam[has_point], result.features.keypoints_px[has_point]
+        # measured: about 300 of 330 static keypoints triangulated per frame
+        assert result.points_cam.shape == (len(result.features), 3) and has_point.mean() > 0.3
+        near_wall = keypoints[:, 0] < WIDTH // 2 - 10
+        far_wall = keypoints[:, 0] > WIDTH // 2 + 10
+        assert np.median(np.abs(points[near_wall, 2] - WALL_DEPTHS_M[0])) < 0.1
+        assert np.median(np.abs(points[far_wall, 2] - WALL_DEPTHS_M[1])) < 1.0
+        # A point projects back onto its keypoint: it was triangulated along the keypoint's ray.
+        projected = points[:, :2] / points[:, 2:] * FX + [WIDTH / 2, HEIGHT / 2]
+        np.testing.assert_allclose(projected, keypoints, atol=1e-3)
+        assert result.inlier_mask.dtype == bool and result.inlier_mask.sum() == result.num_inliers
+    assert results[0].num_inliers == 0 and results[2].num_inliers > 100
 
 
 def test_track_id_persists_for_a_point_seen_in_both_frames(texture):

@@ -511,7 +511,7 @@ def test_debug_image_draws_keypoints_tracks_and_labelled_boxes():
         stamp_s=0.0, index=0, T_world_cam=np.eye(4), T_prev_cam=np.eye(4), state=TrackingState.OK,
         features=features, track_ids=np.array([7, 8], np.int32), dynamic_keypoints_px=np.array([[60.0, 50.0]]),
         boxes=np.array([[50, 40, 70, 58, 0.9, 1]], np.float32), dynamic_box_mask=np.array([True]), num_matches=1,
-        num_inliers=1, covariance=np.eye(6))
+        num_inliers=1, covariance=np.eye(6), points_cam=np.full((2, 3), np.nan), inlier_mask=np.ones(2, bool))
     drawn = draw_debug_image(image, result, ("Pedestrian", "Car"), np.array([7]), np.array([[20.0, 10.0]]))
     assert drawn.shape == (60, 80, 3) and image.max() == 128  # the input is not drawn on
     assert tuple(drawn[10, 10]) == STATIC_BGR and tuple(drawn[50, 60]) == DYNAMIC_BGR

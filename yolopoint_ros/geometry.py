@@ -1,4 +1,5 @@
-"""Geometry shared by every layer: 4×4 inverse, rotation <-> quaternion / rotation vector, homography warps."""
+"""Geometry shared by every layer: 4×4 inverse, rotation <-> quaternion / rotation vector / roll-pitch-yaw, the
+adjoint, homography warps."""
 
 from __future__ import annotations
 
@@ -42,6 +43,25 @@ def rotation_vector(R: np.ndarray) -> np.ndarray:
     angle = 2.0 * np.arctan2(sin_half, q[3])
     # angle / sin(angle / 2) -> 2 as the angle -> 0
     return q[:3] * (angle / sin_half if sin_half > 1e-12 else 2.0 / q[3])
+
+
+def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """3×3 rotation of roll, pitch, yaw (rad) about the fixed x, y, z axes: Rz(yaw) Ry(pitch) Rx(roll), as ROS."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6×6 adjoint of a 4×4 transform T_a_b for (translation, rotation) twists: a perturbation ξ_b of a pose on
+    the b side is Ad(T_a_b) ξ_b on the a side, so a covariance moves as Ad Σ Adᵀ."""
+    R, t = T[:3, :3], T[:3, 3]
+    t_cross = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    Ad = np.zeros((6, 6))
+    Ad[:3, :3] = Ad[3:, 3:] = R
+    Ad[:3, 3:] = t_cross @ R
+    return Ad
 
 
 def warp_points(points_px, H):

@@ -1,16 +1,15 @@
-"""ROS message <-> numpy: images, PointCloud2 tables, CameraInfo -> Camera, KITTI poses -> REP-103 Odometry."""
+"""ROS message <-> numpy: images, PointCloud2 tables, CameraInfo -> Camera, 4×4 transforms -> Pose."""
 
 from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose
+from geometry_msgs.msg import Pose, Transform
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.errors import InputError
-from yolopoint_ros.features.base import BOX_COLUMNS, Features
 from yolopoint_ros.geometry import quaternion_xyzw
 
 # Channels per supported 8-bit encoding; the node hands mono as H×W and colour as H×W×3 BGR.
@@ -35,10 +34,6 @@ _FIELD_TYPES: dict[np.dtype, int] = {
     np.dtype("<f8"): PointField.FLOAT64,
 }
 _FIELD_DTYPES = {code: dtype for dtype, code in _FIELD_TYPES.items()}
-
-# KITTI camera axes (x right, y down, z forward) -> REP-103 body axes (x forward, y left, z up).
-R_BODY_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
 
 def stamp_to_seconds(stamp: Time) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
@@ -120,39 +115,6 @@ def structured_to_pointcloud2(points: np.ndarray, header: Header | None = None) 
                        row_step=points.dtype.itemsize * width, data=points.tobytes(), is_dense=is_dense)
 
 
-def keypoints_dtype(descriptor_dim: int) -> np.dtype:
-    """One `~/keypoints` point: u, v, score (float32), track_id (int32), descriptor (float32 × D)."""
-    return np.dtype([("u", "<f4"), ("v", "<f4"), ("score", "<f4"), ("track_id", "<i4"),
-                     ("descriptor", "<f4", (descriptor_dim,))])
-
-
-DETECTIONS_DTYPE = np.dtype([("x_min", "<f4"), ("y_min", "<f4"), ("x_max", "<f4"), ("y_max", "<f4"),
-                             ("score", "<f4"), ("class_id", "<i4"), ("dynamic", "u1")])
-
-
-def keypoints_to_pointcloud2(features: Features, track_ids: np.ndarray, header: Header) -> PointCloud2:
-    """Static keypoints -> `~/keypoints`. Binary descriptors are unpacked to 0/1 floats (D = 8 × bytes), so
-    the squared L2 distance of two of them is their Hamming distance."""
-    descriptors = np.unpackbits(features.descriptors, axis=1) if features.binary else features.descriptors
-    descriptor_dim = descriptors.shape[1] if descriptors.ndim == 2 else 0
-    points = np.empty(len(features), keypoints_dtype(descriptor_dim))
-    points["u"] = features.keypoints_px[:, 0]
-    points["v"] = features.keypoints_px[:, 1]
-    points["score"] = features.scores
-    points["track_id"] = track_ids
-    points["descriptor"] = descriptors.reshape(len(features), descriptor_dim)
-    return structured_to_pointcloud2(points, header)
-
-
-def detections_to_pointcloud2(boxes: np.ndarray, dynamic_mask: np.ndarray, header: Header) -> PointCloud2:
-    """M×6 boxes (Features.boxes columns) and their dynamic flags -> the `~/detections` table."""
-    table = np.empty(len(boxes), DETECTIONS_DTYPE)
-    for column, name in enumerate(BOX_COLUMNS):
-        table[name] = boxes[:, column]
-    table["dynamic"] = dynamic_mask
-    return structured_to_pointcloud2(table, header)
-
-
 def pointcloud2_dtype(msg: PointCloud2) -> np.dtype:
     """The structured dtype (with offsets and padding) that one point of `msg` has."""
     names, formats, offsets = [], [], []
@@ -211,27 +173,19 @@ def camera_from_info(left: CameraInfo, right: CameraInfo | None = None) -> Camer
     return camera
 
 
-def cam_to_body(T_a_b: np.ndarray) -> np.ndarray:
-    """A 4×4 transform between KITTI camera frames -> the same transform between REP-103 body frames."""
-    T_body = np.eye(4)
-    T_body[:3, :3] = R_BODY_CAM @ T_a_b[:3, :3] @ R_BODY_CAM.T
-    T_body[:3, 3] = R_BODY_CAM @ T_a_b[:3, 3]
-    return T_body
-
-
 def pose_from_matrix(T: np.ndarray) -> Pose:
     """4×4 transform -> geometry_msgs/Pose."""
     pose = Pose()
     pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
-    qx, qy, qz, qw = quaternion_xyzw(T[:3, :3])
     pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (
-        float(qx), float(qy), float(qz), float(qw))
+        float(q) for q in quaternion_xyzw(T[:3, :3]))
     return pose
 
 
-def rotate_covariance(covariance: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """A 6×6 (translation, rotation) covariance expressed in frame b -> frame a, with R = R_a_b."""
-    block = np.zeros((6, 6))
-    block[:3, :3] = R
-    block[3:, 3:] = R
-    return block @ covariance @ block.T
+def transform_from_matrix(T: np.ndarray) -> Transform:
+    """4×4 transform T_parent_child -> geometry_msgs/Transform (the body of a TF edge parent -> child)."""
+    transform = Transform()
+    transform.translation.x, transform.translation.y, transform.translation.z = (float(v) for v in T[:3, 3])
+    transform.rotation.x, transform.rotation.y, transform.rotation.z, transform.rotation.w = (
+        float(q) for q in quaternion_xyzw(T[:3, :3]))
+    return transform

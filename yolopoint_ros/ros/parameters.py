@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 from yolopoint_ros.features.yolopoint_config import BACKENDS, RESIZE_MODES
 from yolopoint_ros.features.yolopoint_config import DEFAULTS as YOLOPOINT_DEFAULTS
 from yolopoint_ros.vo.config import VOConfig
 
-ParamValue = bool | int | float | str | tuple[str, ...]
+ParamValue = bool | int | float | str | tuple[str, ...] | tuple[float, ...]
 
 _VO_DEFAULTS = {f.name: f.default for f in dataclasses.fields(VOConfig)}
 YOLOPOINT_PREFIX = "yolopoint."  # the frontend's settings, a parameter namespace (`yolopoint:` in YAML)
@@ -27,6 +28,7 @@ class ParamSpec:
     high: float | None = None
     choices: tuple[str, ...] = ()
     allow_empty: bool = True  # False: an empty string is refused (a frame id must name a frame)
+    size: int | None = None  # the length a list value must have (a vector)
 
     def check(self, value: object) -> str | None:
         """Why `value` is refused for this parameter, or None when it is fine."""
@@ -36,6 +38,9 @@ class ParamSpec:
             return f"parameter {self.name}={value!r} is not one of {', '.join(self.choices)}"
         if self.low is not None and isinstance(value, int | float) and not self.low <= value <= self.high:
             return f"parameter {self.name}={value} is out of range [{self.low}, {self.high}]"
+        if self.size is not None and (len(value) != self.size or not all(math.isfinite(v) for v in value)):
+            return (f"parameter {self.name}={list(value)} must hold {self.size} finite numbers, "
+                    f"e.g. {list(self.default)}")
         return None
 
 
@@ -58,8 +63,17 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               choices=("sensor_data", "reliable")),
     ParamSpec("stereo_queue_size", 10, "left/right images kept while waiting for the other image of a stamp",
               low=1, high=1000),
-    ParamSpec("odom_frame", "odom", "frame_id of ~/odometry and ~/path", read_only=False, allow_empty=False),
-    ParamSpec("base_frame", "", "child_frame_id of ~/odometry; empty = the image's frame_id", read_only=False),
+    ParamSpec("odom_frame", "odom", "frame_id of ~/odometry, ~/path and the parent of /tf", read_only=False,
+              allow_empty=False),
+    ParamSpec("base_frame", "base_link", "the robot's body frame (REP-105): child_frame_id of ~/odometry and /tf, "
+              "parent of the camera frame (the image's frame_id) on /tf_static", read_only=False, allow_empty=False),
+    ParamSpec("publish_tf", True, "publish odom_frame -> base_frame on /tf per frame and base_frame -> camera on "
+              "/tf_static", read_only=False),
+    ParamSpec("camera_mount_xyz", (0.0, 0.0, 0.0), "mounting base_frame -> camera: the camera's position (m) in "
+              "base_frame axes", size=3),
+    ParamSpec("camera_mount_rpy", (0.0, 0.0, 0.0), "mounting base_frame -> camera: roll, pitch, yaw (rad) of the "
+              "camera's body axes (x forward) in base_frame axes; the optical rotation (z forward) is added",
+              size=3),
     ParamSpec("path_length", 1000, "poses kept in ~/path (oldest dropped first)", read_only=False,
               low=1, high=1_000_000),
     ParamSpec("trajectory_file", "",

@@ -14,7 +14,7 @@ import numpy as np
 import rclpy
 import rclpy.utilities
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -26,27 +26,36 @@ from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy, qos
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
+from tf2_msgs.msg import TFMessage
+from vision_msgs.msg import Detection2DArray
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, InputError, YolopointError
 from yolopoint_ros.geometry import rotation_vector
+from yolopoint_ros.ros.client import (
+    Detections,
+    Keypoints,
+    Landmarks,
+    detections_to_detection2d_array,
+    detections_to_msg,
+    float_descriptors,
+    keypoints_to_msg,
+    landmarks_to_msg,
+)
 from yolopoint_ros.ros.conversions import (
-    R_BODY_CAM,
     SUPPORTED_ENCODINGS,
-    cam_to_body,
     camera_from_info,
     copy_header,
-    detections_to_pointcloud2,
     image_to_numpy,
-    keypoints_to_pointcloud2,
     numpy_to_image,
     pose_from_matrix,
-    rotate_covariance,
     stamp_to_seconds,
+    transform_from_matrix,
 )
 from yolopoint_ros.ros.debug_image import draw_debug_image
 from yolopoint_ros.ros.diagnostics import PipelineStats
+from yolopoint_ros.ros.frames import base_covariance, base_motion, mount_transform, rotate_covariance
 from yolopoint_ros.ros.parameters import (
     ALL_PARAMS,
     CLASS_NAMES_DESCRIPTION,
@@ -98,6 +107,8 @@ class VoNode(Node):
             _descriptor(spec)).value for spec in ALL_PARAMS}
         self._config = vo_config_from(values)
         self._stereo = self._config.mode == "stereo"
+        self._T_base_cam = mount_transform(values["camera_mount_xyz"], values["camera_mount_rpy"])
+        self._static_edge: tuple[str, str] | None = None  # (base, camera) frames last sent on /tf_static
 
         from yolopoint_ros.features.factory import make_frontend  # the frontend may pull in torch
         try:
@@ -146,6 +157,8 @@ class VoNode(Node):
     def _create_publishers(self) -> None:
         self._keypoints_pub = self.create_publisher(PointCloud2, "~/keypoints", 10)
         self._detections_pub = self.create_publisher(PointCloud2, "~/detections", 10)
+        self._detections_2d_pub = self.create_publisher(Detection2DArray, "~/detections_2d", 10)
+        self._landmarks_pub = self.create_publisher(PointCloud2, "~/landmarks", 10) if self._stereo else None
         self._odometry_pub = self.create_publisher(Odometry, "~/odometry", 10)
         self._path_pub = self.create_publisher(Path, "~/path", 10)
         self._debug_pub = self.create_publisher(Image, "~/debug_image", 2)
@@ -154,6 +167,9 @@ class VoNode(Node):
                              durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
         self.create_publisher(String, "~/class_names", latched).publish(
             String(data=json.dumps(list(self._class_names))))
+        # tf2_ros's QoS: /tf reliable with depth 100, /tf_static latched.
+        self._tf_pub = self.create_publisher(TFMessage, "/tf", QoSProfile(depth=100))
+        self._tf_static_pub = self.create_publisher(TFMessage, "/tf_static", latched)
 
     def _create_subscriptions(self, input_qos: str) -> None:
         qos = qos_profile_sensor_data if input_qos == "sensor_data" else QoSProfile(depth=10)
@@ -325,8 +341,13 @@ class VoNode(Node):
         if self._trajectory is not None:
             self._trajectory.write(result.T_world_cam, result.stamp_s)
         header = copy_header(msg.header)
-        self._keypoints_pub.publish(keypoints_to_pointcloud2(result.features, result.track_ids, header))
-        self._detections_pub.publish(detections_to_pointcloud2(result.boxes, result.dynamic_box_mask, header))
+        self._keypoints_pub.publish(keypoints_to_msg(Keypoints.from_features(result.features, result.track_ids),
+                                                     header))
+        detections = Detections.from_boxes(result.boxes, result.dynamic_box_mask)
+        self._detections_pub.publish(detections_to_msg(detections, header))
+        self._detections_2d_pub.publish(detections_to_detection2d_array(detections, self._class_names, header))
+        if self._landmarks_pub is not None:
+            self._landmarks_pub.publish(landmarks_to_msg(_landmarks(result), header))
         self._publish_odometry(header, result, stamp_s)
         if self._debug_pub.get_subscription_count() > 0:
             drawn = draw_debug_image(image, result, self._class_names, *self._previous_tracks)
@@ -334,15 +355,14 @@ class VoNode(Node):
         self._previous_tracks = (result.track_ids, result.features.keypoints_px)
 
     def _publish_odometry(self, header: Header, result: FrameResult, stamp_s: float) -> None:
-        odom_frame = self.get_parameter("odom_frame").value
-        T_odom_base = cam_to_body(result.T_world_cam)
-        T_step = cam_to_body(result.T_prev_cam)
-        step_covariance = rotate_covariance(result.covariance, R_BODY_CAM)
+        odom_frame, base_frame = self.get_parameter("odom_frame").value, self.get_parameter("base_frame").value
+        T_odom_base = base_motion(result.T_world_cam, self._T_base_cam)
+        T_step = base_motion(result.T_prev_cam, self._T_base_cam)
+        step_covariance = base_covariance(result.covariance, self._T_base_cam)
         self._pose_covariance += rotate_covariance(step_covariance, T_odom_base[:3, :3])
         dt = stamp_s - self._last_stamp_s if self._last_stamp_s is not None else 0.0
 
-        odometry = Odometry(header=copy_header(header, odom_frame),
-                            child_frame_id=self.get_parameter("base_frame").value or header.frame_id)
+        odometry = Odometry(header=copy_header(header, odom_frame), child_frame_id=base_frame)
         odometry.pose.pose = pose_from_matrix(T_odom_base)
         odometry.pose.covariance = self._pose_covariance.reshape(-1).tolist()
         if dt > 0.0:
@@ -356,11 +376,31 @@ class VoNode(Node):
             # First frame after start or reset: no step yet, so the (zero) twist is not to be trusted.
             odometry.twist.covariance = (np.eye(6) * _UNKNOWN_TWIST_VARIANCE).reshape(-1).tolist()
         self._odometry_pub.publish(odometry)
+        if self.get_parameter("publish_tf").value:
+            self._publish_tf(header, odom_frame, base_frame, T_odom_base)
 
         self._path.append(PoseStamped(header=odometry.header, pose=odometry.pose.pose))
         while len(self._path) > self.get_parameter("path_length").value:
             self._path.popleft()
         self._path_pub.publish(Path(header=odometry.header, poses=list(self._path)))
+
+    def _publish_tf(self, header: Header, odom_frame: str, base_frame: str, T_odom_base: np.ndarray) -> None:
+        """odom -> base on /tf at the image's stamp; base -> camera on /tf_static whenever its frames change."""
+        camera_frame = header.frame_id
+        if (base_frame, camera_frame) != self._static_edge:
+            if camera_frame in ("", base_frame):
+                self.get_logger().warning(
+                    f"the image's frame_id {camera_frame!r} cannot be the camera frame under base_frame "
+                    f"{base_frame!r}: give the camera driver a frame_id of its own (e.g. camera_optical_frame); "
+                    "/tf_static is not published", once=True)
+            else:
+                self._tf_static_pub.publish(TFMessage(transforms=[TransformStamped(
+                    header=copy_header(header, base_frame), child_frame_id=camera_frame,
+                    transform=transform_from_matrix(self._T_base_cam))]))
+                self._static_edge = (base_frame, camera_frame)
+        self._tf_pub.publish(TFMessage(transforms=[TransformStamped(
+            header=copy_header(header, odom_frame), child_frame_id=base_frame,
+            transform=transform_from_matrix(T_odom_base))]))
 
     def _publish_diagnostics(self) -> None:
         array = DiagnosticArray()
@@ -405,12 +445,20 @@ class VoNode(Node):
             self._trajectory.close()
 
 
+def _landmarks(result: FrameResult) -> Landmarks:
+    """The static keypoints of this frame that have a stereo point."""
+    triangulated = np.isfinite(result.points_cam).all(axis=1)
+    return Landmarks(result.points_cam[triangulated], result.track_ids[triangulated],
+                     result.inlier_mask[triangulated], float_descriptors(result.features)[triangulated])
+
+
 def _parse_args(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="vo_node", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="YOLOPoint visual odometry node (name yolopoint_vo). Subscribes image, camera_info "
                     "(+ right/image, right/camera_info in stereo); publishes ~/keypoints, ~/detections, "
-                    "~/odometry, ~/path, ~/debug_image, ~/class_names, /diagnostics; service ~/reset.",
+                    "~/detections_2d, ~/landmarks (stereo), ~/odometry, ~/path, ~/debug_image, ~/class_names, "
+                    "/tf, /tf_static, /diagnostics; service ~/reset.",
         epilog="usage with ROS arguments:\n  vo_node --ros-args --params-file config/vo.yaml "
                "-r image:=/cam/left/image_raw ...\n\nparameters:\n" + help_text())
     return parser.parse_args(argv)

@@ -107,8 +107,12 @@ class VisualOdometry:
         timings["matching"] = _elapsed_ms(start)
 
         start = time.perf_counter()
-        state, step, num_inliers = self._estimate_step(left, temporal, step_length_m)
+        state, step, inlier_keypoints = self._estimate_step(left, temporal, step_length_m)
         timings["pose"] = _elapsed_ms(start)
+        num_inliers = len(inlier_keypoints)
+        inlier_mask = np.zeros(len(left), bool)
+        if state is not TrackingState.LOST:
+            inlier_mask[inlier_keypoints] = True
 
         if state in (TrackingState.OK, TrackingState.WEAK):
             self._last_good_step = step
@@ -121,7 +125,8 @@ class VisualOdometry:
             stamp_s=frame.stamp_s, index=frame.index, T_world_cam=self._T_world_cam.copy(), T_prev_cam=step,
             state=state, features=left, track_ids=track_ids, dynamic_keypoints_px=filtered.dynamic_keypoints_px,
             boxes=filtered.boxes, dynamic_box_mask=filtered.dynamic_box_mask, num_matches=len(temporal),
-            num_inliers=num_inliers, covariance=covariance, timings_ms=timings,
+            num_inliers=num_inliers, covariance=covariance, points_cam=points_cam, inlier_mask=inlier_mask,
+            timings_ms=timings,
         )
 
     def _check_frame(self, frame: Frame, stereo: bool) -> None:
@@ -196,28 +201,32 @@ class VisualOdometry:
         return points_cam
 
     def _estimate_step(self, left: Features, temporal: Matches,
-                       mono_step_length_m: float) -> tuple[TrackingState, np.ndarray, int]:
-        """(state, T_prev_cam, inliers) of this frame; a LOST step is the configured guess."""
+                       mono_step_length_m: float) -> tuple[TrackingState, np.ndarray, np.ndarray]:
+        """(state, T_prev_cam, the indices of `left` keypoints that are the estimate's inliers) of this
+        frame; a LOST step is the configured guess."""
+        no_inliers = np.zeros(0, np.int64)
         if self._previous is None:
-            return TrackingState.INITIALIZING, np.eye(4), 0
+            return TrackingState.INITIALIZING, np.eye(4), no_inliers
         config = self.config
         estimate: MotionEstimate | None = None
+        used = temporal.index_b  # the current keypoints of the correspondences given to the estimator
         if config.mode == "stereo":
             points_prev = self._previous.points_cam[temporal.index_a]
             has_depth = np.isfinite(points_prev).all(axis=1)
+            used = temporal.index_b[has_depth]
             if has_depth.sum() >= config.lost_inliers:
-                estimate = estimate_pnp(points_prev[has_depth], left.keypoints_px[temporal.index_b[has_depth]],
-                                        self.camera, config)
+                estimate = estimate_pnp(points_prev[has_depth], left.keypoints_px[used], self.camera, config)
         elif len(temporal) >= config.lost_inliers:
             estimate = estimate_essential(self._previous.features.keypoints_px[temporal.index_a],
-                                          left.keypoints_px[temporal.index_b], self.camera, config)
+                                          left.keypoints_px[used], self.camera, config)
             if estimate is not None:
                 estimate = MotionEstimate(_scaled(estimate.T_prev_cam, mono_step_length_m), estimate.inliers)
+        inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
             guess = self._last_good_step if config.lost_motion == "constant_velocity" else np.eye(4)
-            return TrackingState.LOST, guess.copy(), 0 if estimate is None else estimate.num_inliers
+            return TrackingState.LOST, guess.copy(), inliers
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
-        return state, estimate.T_prev_cam, estimate.num_inliers
+        return state, estimate.T_prev_cam, inliers
 
     def _mono_step_length(self, gt_step_length_m: float | None) -> float:
         """Length of this frame's mono step: 1 for scale_source 'unit', else the given ground truth."""

@@ -49,4 +49,6 @@ class FrameResult:
     num_matches: int
     num_inliers: int
     covariance: np.ndarray  # 6×6, (x, y, z, rot_x, rot_y, rot_z) of the step, in the camera frame
+    points_cam: np.ndarray  # N×3 per static keypoint, triangulated this frame (camera frame, m); NaN rows: none
+    inlier_mask: np.ndarray  # bool per static keypoint: an inlier of this frame's pose (False when LOST)
     timings_ms: dict[str, float] = field(default_factory=dict)  # frontend, filter, matching, pose
