@@ -287,7 +287,7 @@ def test_stereo_frames_give_the_topic_api_and_forward_odometry(client, nodes):
     np.testing.assert_allclose(np.diff(x), STEP_M, rtol=0.15)
     assert max(abs(o.pose.pose.position.y) + abs(o.pose.pose.position.z) for o in odometries) < 0.3
     final = odometries[-1]
-    assert final.header.frame_id == "odom" and final.child_frame_id == "cam_left"
+    assert final.header.frame_id == "odom" and final.child_frame_id == "base_link"
     assert final.twist.twist.linear.x == pytest.approx(STEP_M / 0.1, rel=0.15)
     covariance = np.array(final.pose.covariance)
     assert np.all(np.isfinite(covariance)) and np.all(np.diag(covariance.reshape(6, 6)) > 0)

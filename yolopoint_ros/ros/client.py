@@ -176,4 +176,5 @@ def _table(msg: PointCloud2, names: Sequence[str], topic: str) -> np.ndarray:
 
 
 def _descriptors(table: np.ndarray) -> np.ndarray:
-    return np.asarray(table["descriptor"], np.float32).reshape(len(table), -1)
+    dim = int(np.prod(table.dtype["descriptor"].shape, dtype=int))  # the field's count
+    return np.asarray(table["descriptor"], np.float32).reshape(len(table), dim)

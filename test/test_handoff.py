@@ -1,0 +1,190 @@
+"""The hand-off to a ROS 2 stack, end to end over DDS: bag_player replays a synthetic KITTI bag through vo_node
+(bundled YOLOPoint, stereo) and this process checks /tf, /tf_static, ~/landmarks and ~/detections_2d against
+~/odometry, ~/keypoints, ~/detections and camera_info, frame by frame."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, PointCloud2
+from std_msgs.msg import String
+from tf2_msgs.msg import TFMessage
+from vision_msgs.msg import Detection2DArray
+
+from yolopoint_ros.data.bag import camera_info_topic
+from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.ros.client import (
+    detections_from_detection2d_array,
+    detections_from_msg,
+    keypoints_from_msg,
+    landmarks_from_msg,
+)
+from yolopoint_ros.ros.frames import mount_transform
+from yolopoint_ros.tools.demo import CAMERA_TOPICS, NODE_INPUTS
+
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+FRAMES = 12
+NODE = "/yolopoint_vo"
+RELIABLE = QoSProfile(depth=100)
+LATCHED = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def matrix(transform) -> np.ndarray:
+    """geometry_msgs/Transform or Pose -> 4×4 (numpy's own quaternion formula, independent of ours)."""
+    t = getattr(transform, "translation", None) or transform.position
+    q = getattr(transform, "rotation", None) or transform.orientation
+    x, y, z, w = q.x, q.y, q.z, q.w
+    T = np.eye(4)
+    T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    T[:3, 3] = [t.x, t.y, t.z]
+    return T
+
+
+@pytest.fixture(scope="module")
+def replay(tmp_path_factory):
+    """Every message of one replay, by topic: {topic: [msg, ...]} (the node's outputs, TF and camera_info)."""
+    folder = tmp_path_factory.mktemp("handoff")
+    world, bag = folder / "kitti", folder / "bag"
+    tool = [sys.executable, "-m"]
+    subprocess.run([*tool, "yolopoint_ros.tools.kitti_synth", str(world), "--frames", str(FRAMES), "--seed", "3",
+                    "--scenario", "urban", "--size", "640x192"], check=True, capture_output=True)
+    subprocess.run([*tool, "yolopoint_ros.tools.kitti_to_bag", str(world / "sequences" / "00"), str(bag)],
+                   check=True, capture_output=True)
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    client = Node("handoff_test_client", context=context)
+    received: dict[str, list] = defaultdict(list)
+    lock = threading.Lock()
+
+    def collect(topic: str, kind, qos=RELIABLE) -> None:
+        def store(msg) -> None:
+            with lock:
+                received[topic].append(msg)
+        client.create_subscription(kind, topic, store, qos)
+
+    for name, kind in (("odometry", Odometry), ("keypoints", PointCloud2), ("landmarks", PointCloud2),
+                       ("detections", PointCloud2), ("detections_2d", Detection2DArray)):
+        collect(f"{NODE}/{name}", kind)
+    collect("/tf", TFMessage)
+    collect("/tf_static", TFMessage, LATCHED)
+    collect(f"{NODE}/class_names", String, LATCHED)
+    collect(camera_info_topic(0), CameraInfo)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(client)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+
+    remaps = [a for name, topic in zip(NODE_INPUTS, CAMERA_TOPICS, strict=True) for a in ("-r", f"{name}:={topic}")]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    log = open(folder / "node.log", "w")  # noqa: SIM115 (closed below)
+    node = subprocess.Popen([*tool, "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file", str(CONFIG / "vo.yaml"),
+                             "--params-file", str(CONFIG / "kitti.yaml"), "-p", "yolopoint.backend:=eager", *remaps],
+                            stdout=log, stderr=subprocess.STDOUT, env=env)
+    try:
+        # Waits until vo_node subscribes, then plays at half speed so a 2-core CPU processes every frame.
+        subprocess.run([*tool, "yolopoint_ros.ros.bag_player", str(bag), "--rate", "0.5", "--topics", *CAMERA_TOPICS,
+                        "--wait-for-subscribers"], check=True, timeout=180, env=env)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(received[f"{NODE}/odometry"]) < FRAMES:
+            time.sleep(0.2)
+        time.sleep(0.5)  # the last frame's other topics
+    finally:
+        node.send_signal(signal.SIGINT)
+        code = node.wait(timeout=30)
+        log.close()
+        executor.shutdown()
+        client.destroy_node()
+        rclpy.shutdown(context=context)
+        spinner.join(timeout=5)
+    assert code == 0, (folder / "node.log").read_text()[-3000:]
+    with lock:
+        assert len(received[f"{NODE}/odometry"]) == FRAMES, (folder / "node.log").read_text()[-3000:]
+        return dict(received)
+
+
+def by_stamp(messages: list) -> dict[int, object]:
+    return {stamp_ns(m.header): m for m in messages}
+
+
+def test_tf_carries_odom_to_base_link_at_every_odometry_stamp_with_the_same_pose(replay):
+    tf = {stamp_ns(t.header): t for message in replay["/tf"] for t in message.transforms}
+    for odometry in replay[f"{NODE}/odometry"]:
+        edge = tf[stamp_ns(odometry.header)]
+        assert (edge.header.frame_id, edge.child_frame_id) == ("odom", "base_link")
+        assert (odometry.header.frame_id, odometry.child_frame_id) == ("odom", "base_link")
+        np.testing.assert_allclose(matrix(edge.transform), matrix(odometry.pose.pose), atol=1e-6)
+    assert len(tf) == FRAMES
+    # The car drives forward: x grows in odom (REP-103), the base stays level.
+    last = matrix(replay[f"{NODE}/odometry"][-1].pose.pose)
+    assert last[0, 3] > 2.0 and abs(last[2, 3]) < 0.2
+
+
+def test_tf_static_mounts_the_camera_on_base_link_in_optical_axes(replay):
+    (static,) = [t for message in replay["/tf_static"] for t in message.transforms]
+    assert (static.header.frame_id, static.child_frame_id) == ("base_link", "camera_gray_left")
+    np.testing.assert_allclose(matrix(static.transform), mount_transform((0, 0, 0), (0, 0, 0)), atol=1e-9)
+
+
+def test_landmarks_chained_through_tf_project_onto_their_keypoints(replay):
+    """odom -> base_link (/tf) · base_link -> camera (/tf_static) puts each landmark in odom; moved back into the
+    camera at the same stamp and projected with camera_info's K, it lands on its keypoint."""
+    tf = {stamp_ns(t.header): matrix(t.transform) for message in replay["/tf"] for t in message.transforms}
+    T_base_cam = matrix(replay["/tf_static"][0].transforms[0].transform)
+    K = np.asarray(replay[camera_info_topic(0)][0].k, float).reshape(3, 3)
+    keypoints = by_stamp(replay[f"{NODE}/keypoints"])
+    checked = inliers = 0
+    for cloud in replay[f"{NODE}/landmarks"]:
+        stamp = stamp_ns(cloud.header)
+        assert cloud.header.frame_id == "camera_gray_left"
+        landmarks = landmarks_from_msg(cloud)
+        T_odom_cam = tf[stamp] @ T_base_cam
+        points_odom = landmarks.points @ T_odom_cam[:3, :3].T + T_odom_cam[:3, 3]
+        T_cam_odom = invert_transform(T_odom_cam)
+        in_camera = points_odom @ T_cam_odom[:3, :3].T + T_cam_odom[:3, 3]
+        projected = in_camera @ K.T
+        projected = projected[:, :2] / projected[:, 2:]
+        frame_keypoints = keypoints_from_msg(keypoints[stamp])
+        index = {int(track): i for i, track in enumerate(frame_keypoints.track_ids)}
+        assert all(int(track) in index for track in landmarks.track_ids)  # landmarks are static keypoints
+        uv = frame_keypoints.uv[[index[int(track)] for track in landmarks.track_ids]]
+        np.testing.assert_array_less(np.linalg.norm(projected - uv, axis=1), 0.5)
+        assert np.all(landmarks.points[:, 2] > 0)  # in front of the camera
+        checked += len(landmarks.points)
+        inliers += int(landmarks.inlier.sum())
+    assert len(replay[f"{NODE}/landmarks"]) == FRAMES
+    assert checked > 50 * FRAMES and inliers > 0.3 * checked  # measured: see the README's hand-off section
+
+
+def test_detections_2d_hold_the_same_boxes_classes_and_scores_as_the_detections_table(replay):
+    class_names = json.loads(replay[f"{NODE}/class_names"][0].data)
+    tables = by_stamp(replay[f"{NODE}/detections"])
+    boxes = 0
+    for message in replay[f"{NODE}/detections_2d"]:
+        table = detections_from_msg(tables[stamp_ns(message.header)])
+        vision = detections_from_detection2d_array(message, class_names)
+        np.testing.assert_allclose(vision.boxes_px, table.boxes_px, atol=1e-3)
+        np.testing.assert_array_equal(vision.class_ids, table.class_ids)
+        np.testing.assert_allclose(vision.scores, table.scores, rtol=1e-6)
+        assert message.header.frame_id == "camera_gray_left"
+        boxes += len(table.scores)
+    assert len(replay[f"{NODE}/detections_2d"]) == FRAMES and boxes > 0  # urban seed 3 has parked and moving cars
