@@ -8,12 +8,17 @@ this process; the node's own receive-to-publish p50/p95 comes from /diagnostics.
 interpreter; DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) in its own domain.
 
     python bench/bench_node.py [--frames 40] [--frontends orb yolopoint] [--modes mono stereo]
+                               [--baseline-source DIR]
+
+--baseline-source DIR also runs the node of another checkout (e.g. `git worktree add DIR <commit>`) on the same
+bag, right after this tree's, and prints this tree's node fps as a ratio of the baseline's.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import os
 import random
 import subprocess
@@ -39,7 +44,7 @@ from sensor_msgs.msg import CameraInfo  # noqa: E402
 
 from yolopoint_ros.tools import kitti_to_bag  # noqa: E402
 
-CONFIG = Path(__file__).resolve().parent.parent / "config"
+SOURCE = Path(__file__).resolve().parent.parent  # this checkout
 TOPICS = {"image": "/kitti/camera_gray_left/image_raw", "camera_info": "/kitti/camera_gray_left/camera_info",
           "right/image": "/kitti/camera_gray_right/image_raw",
           "right/camera_info": "/kitti/camera_gray_right/camera_info"}
@@ -126,16 +131,18 @@ def play(bag: Path, probe: Probe, rate: float, frames: int, mode: str) -> dict[s
             "node_p95": float(probe.diagnostics.get("latency_p95_ms", "nan"))}
 
 
-def start_node(frontend: list[str], mode: str, log: Path) -> subprocess.Popen:
+def start_node(frontend: list[str], mode: str, log: Path, source: Path) -> subprocess.Popen:
+    """vo_node of the checkout at `source` (its package and its config/)."""
     params = []
     for flag, value in zip(frontend[::2], frontend[1::2], strict=True):
         params += ["-p", f"{flag.lstrip('-')}:={value}"]
     remaps = [arg for name, topic in TOPICS.items() for arg in ("-r", f"{name}:={topic}")]
+    config = source / "config"
     command = [sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file",
-               str(CONFIG / "vo.yaml"), "--params-file", str(CONFIG / "kitti.yaml"), "-p", f"mode:={mode}",
+               str(config / "vo.yaml"), "--params-file", str(config / "kitti.yaml"), "-p", f"mode:={mode}",
                *params, *remaps]
-    return subprocess.Popen(command, stdout=open(log, "w"), stderr=subprocess.STDOUT,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    return subprocess.Popen(command, stdout=open(log, "w"), stderr=subprocess.STDOUT, cwd=source,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(source)))
 
 
 def peak_rss_of(process: subprocess.Popen) -> float:
@@ -156,11 +163,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--modes", nargs="+", default=["mono", "stereo"], choices=["mono", "stereo"])
     parser.add_argument("--overload", type=float, default=1.3,
                         help="the throughput run feeds frames this many times faster than vo_offline's rate")
+    parser.add_argument("--baseline-source", type=Path,
+                        help="another checkout whose node runs on the same bag, for a same-run comparison")
     args = parser.parse_args(argv)
+    sources = [("", SOURCE)] + ([(" (baseline)", args.baseline_source.resolve())] if args.baseline_source else [])
     print(f"machine: {machine_description()}")
     rclpy.init()
     probe = Probe()
     rows = []
+    node_fps: dict[tuple[str, str], float] = {}
     try:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp)
@@ -170,9 +181,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise RuntimeError("kitti_to_bag failed")
             for name in args.frontends:
                 frontend = ["--frontend", name, "--device", "cpu"]  # yolopoint: the bundled weights
-                for mode in args.modes:
+                for mode, (suffix, source) in itertools.product(args.modes, sources):
                     offline = offline_fps(str(sequence.path), frontend, mode, out)
-                    node = start_node(frontend, mode, out / f"node_{name}_{mode}.log")
+                    node = start_node(frontend, mode, out / f"node_{name}_{mode}{suffix.strip(' ()')}.log", source)
                     try:
                         camera_rate = play(bag, probe, 1.0, args.frames, mode)
                         overload = max(args.overload * offline / KITTI_HZ, 1.0)
@@ -181,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
                     finally:
                         node.send_signal(2)
                         node.wait(timeout=30)
-                    label = f"{name}-n" if name == "yolopoint" else name
+                    label = (f"{name}-n" if name == "yolopoint" else name) + suffix
+                    node_fps[label, mode] = saturated["fps"]
                     rows.append((label, mode, f"{offline:.1f}",
                                  f"{camera_rate['processed']}/{camera_rate['sent']}",
                                  f"{camera_rate['fps']:.1f}", f"{camera_rate['p50']:.0f}/{camera_rate['p95']:.0f}",
@@ -197,6 +209,10 @@ def main(argv: list[str] | None = None) -> int:
                 "camera_info arrival to ~/odometry arrival; node = its /diagnostics receive-to-publish)",
                 ("frontend", "mode", "offline fps", "10Hz: got", "10Hz fps", "10Hz latency", "node latency",
                  "fed Hz", "node fps", "vs offline", "latency", "dropped", "node RSS MiB"), rows)
+    for (label, mode), fps in node_fps.items():
+        baseline = node_fps.get((label + " (baseline)", mode))
+        if baseline:
+            print(f"{label} {mode}: node fps {fps:.2f} vs baseline {baseline:.2f} = {fps / baseline:.3f}")
     return 0
 
 
