@@ -13,6 +13,8 @@ yolopoint_vo:
     device: "auto"
     # QoS of the image/camera_info subscriptions: sensor_data (best effort) or reliable
     input_qos: "sensor_data"
+    # raw: sensor_msgs/Image on `image`; compressed: sensor_msgs/CompressedImage (JPEG/PNG) on `image/compressed` (image_transport's name, after remapping `image`)
+    image_transport: "raw"
     # left/right images kept while waiting for the other image of a stamp
     stereo_queue_size: 10
     # frame_id of ~/odometry, ~/path and the parent of /tf

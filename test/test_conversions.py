@@ -1,16 +1,18 @@
 """Message <-> numpy conversions: image round trips with padded rows, PointCloud2 tables, camera, REP-103."""
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sensor_msgs.msg import CameraInfo, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_msgs.msg import Header
 
 from yolopoint_ros.errors import InputError
 from yolopoint_ros.geometry import quaternion_xyzw, rotation_vector
 from yolopoint_ros.ros.conversions import (
     camera_from_info,
+    compressed_to_numpy,
     copy_header,
     image_to_numpy,
     numpy_to_image,
@@ -66,12 +68,62 @@ def test_unpadded_mono_image_is_a_view_of_the_message_buffer():
     assert not image.flags.owndata
 
 
-@pytest.mark.parametrize(("encoding", "words"), [("mono16", "16-bit"), ("yuv422", "mono8, bgr8 or rgb8"),
-                                                  ("bgra8", "alpha")])
-def test_unsupported_encodings_are_refused_with_a_hint(encoding, words):
+@pytest.mark.parametrize("encoding", ["yuv422", "bayer_rggb8", "32FC1", ""])
+def test_unsupported_encodings_are_refused_naming_the_supported_ones(encoding):
     msg = Image(height=2, width=2, encoding=encoding, step=8, data=bytes(16))
-    with pytest.raises(InputError, match=words):
+    with pytest.raises(InputError, match=f"encoding {encoding!r} is not supported: publish one of .*bgra8.*mono16"):
         image_to_numpy(msg)
+
+
+@pytest.mark.parametrize(("encoding", "channels", "order"), [
+    ("8UC1", 1, [0]), ("8UC3", 3, [0, 1, 2]), ("bgra8", 4, [0, 1, 2]), ("8UC4", 4, [0, 1, 2]),
+    ("rgba8", 4, [2, 1, 0])])
+def test_alpha_and_generic_8bit_encodings_become_mono_or_bgr(encoding, channels, order):
+    pixels = np.random.default_rng(1).integers(0, 256, (5, 7, channels), dtype=np.uint8)
+    msg = Image(height=5, width=7, encoding=encoding, step=7 * channels + 3,
+                data=np.pad(pixels.reshape(5, -1), ((0, 0), (0, 3))).tobytes())
+    image = image_to_numpy(msg)
+    expected = pixels[:, :, 0] if channels == 1 else pixels[:, :, order]
+    assert image.flags.c_contiguous
+    np.testing.assert_array_equal(image, expected)
+
+
+@pytest.mark.parametrize("encoding", ["mono16", "16UC1"])
+def test_16bit_mono_is_stretched_to_8bit_over_its_own_range_in_either_byte_order(encoding):
+    ramp = np.tile(np.linspace(100, 4000, 64).astype(np.uint16), (8, 1))  # a 12-bit sensor
+    little = image_to_numpy(Image(height=8, width=64, encoding=encoding, step=128, data=ramp.astype("<u2").tobytes()))
+    big = image_to_numpy(Image(height=8, width=64, encoding=encoding, step=128, is_bigendian=1,
+                               data=ramp.astype(">u2").tobytes()))
+    assert little.dtype == np.uint8 and little.shape == (8, 64)
+    np.testing.assert_array_equal(little, big)
+    assert little[0, 0] == 0 and little[0, -1] == 255 and np.all(np.diff(little[0].astype(int)) >= 0)
+    flat = image_to_numpy(Image(height=2, width=2, encoding=encoding, step=4, data=bytes(8)))
+    assert np.all(flat == 0)  # a constant image stays constant, no division by zero
+
+
+def test_compressed_png_decodes_exactly_and_jpeg_within_its_loss():
+    rng = np.random.default_rng(2)
+    gray = cv2.resize(rng.integers(0, 256, (6, 8), dtype=np.uint8), (64, 48), interpolation=cv2.INTER_CUBIC)
+    colour = cv2.merge([gray, 255 - gray, gray // 2])
+    png = CompressedImage(format="mono8; png compressed ", data=cv2.imencode(".png", gray)[1].tobytes())
+    np.testing.assert_array_equal(compressed_to_numpy(png), gray)
+    jpeg = CompressedImage(format="bgr8; jpeg compressed bgr8",
+                           data=cv2.imencode(".jpg", colour, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes())
+    decoded = compressed_to_numpy(jpeg)
+    assert decoded.shape == (48, 64, 3)
+    assert np.abs(decoded.astype(int) - colour).mean() < 4.0  # measured 2.8 grey levels at quality 95
+    bgra = cv2.merge([gray, gray, gray, np.full_like(gray, 255)])
+    png_alpha = CompressedImage(format="bgra8; png compressed bgra8", data=cv2.imencode(".png", bgra)[1].tobytes())
+    np.testing.assert_array_equal(compressed_to_numpy(png_alpha), bgra[:, :, :3])
+
+
+def test_undecodable_compressed_images_are_refused_with_the_fix():
+    with pytest.raises(InputError, match="could not be decoded: publish JPEG or PNG"):
+        compressed_to_numpy(CompressedImage(format="jpeg", data=b"not a jpeg"))
+    with pytest.raises(InputError, match="could not be decoded"):
+        compressed_to_numpy(CompressedImage(format="jpeg", data=b""))
+    with pytest.raises(InputError, match="depth image"):
+        compressed_to_numpy(CompressedImage(format="16UC1; compressedDepth png", data=b"x"))
 
 
 def test_bad_image_geometry_is_refused():

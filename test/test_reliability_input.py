@@ -41,8 +41,10 @@ from yolopoint_ros.ros.diagnostics import REJECTION_KINDS
 from yolopoint_ros.ros.vo_node import main as vo_node_main
 
 ros_client = test_vo_node.client  # the module-scoped rclpy client node fixture, under its own name here
-CHANNELS = {"mono8": 1, "bgr8": 3, "rgb8": 3}
-ENCODINGS = [*CHANNELS, "mono16", "16UC1", "bgra8", "rgba8", "yuv422", "bayer_rggb8", "8UC3", "MONO8", ""]
+# Channels and bytes per channel of each encoding the node takes (an independent table, not the module's).
+LAYOUTS = {"mono8": (1, 1), "8UC1": (1, 1), "bgr8": (3, 1), "8UC3": (3, 1), "rgb8": (3, 1), "bgra8": (4, 1),
+           "8UC4": (4, 1), "rgba8": (4, 1), "mono16": (1, 2), "16UC1": (1, 2)}
+ENCODINGS = [*LAYOUTS, "yuv422", "bayer_rggb8", "32FC1", "MONO8", ""]
 # Every InputError of an image names one of these fields of sensor_msgs/Image.
 IMAGE_FIELDS = ("encoding", "step", "data", "empty")
 SIZES = st.one_of(st.integers(0, 6), st.sampled_from([8000, 20000, 2**31, 2**32 - 1]))
@@ -53,7 +55,8 @@ def image_messages(draw) -> Image:
     """Images whose header may lie: any encoding, size, step and data length (the data stays small)."""
     encoding = draw(st.one_of(st.sampled_from(ENCODINGS), st.text(max_size=8)))
     height, width = draw(SIZES), draw(SIZES)
-    row_bytes = width * CHANNELS.get(encoding, 1)
+    channels, depth = LAYOUTS.get(encoding, (1, 1))
+    row_bytes = width * channels * depth
     step = draw(st.one_of(st.just(row_bytes), st.just(row_bytes + draw(st.integers(1, 3))),
                           st.integers(0, 2**32 - 1)))
     consistent = step * height <= 4096 and draw(st.booleans())
@@ -75,11 +78,15 @@ def test_any_image_message_converts_exactly_or_raises_input_error_naming_the_fie
         assert any(field in text for field in IMAGE_FIELDS), text
         assert ":" in text  # "<what is wrong>: <what to do>"
         return
-    channels = CHANNELS[msg.encoding]
+    channels, depth = LAYOUTS[msg.encoding]
+    assert image.dtype == np.uint8 and image.flags.c_contiguous
+    assert image.shape == ((msg.height, msg.width) if channels == 1 else (msg.height, msg.width, 3))
+    if depth == 2:
+        return  # stretched to 8 bit: test_conversions checks the values
     rows = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.step)[:, :msg.width * channels]
     expected = rows.reshape(msg.height, msg.width, channels)
-    expected = expected[:, :, 0] if channels == 1 else expected[:, :, ::-1] if msg.encoding == "rgb8" else expected
-    assert image.dtype == np.uint8 and image.flags.c_contiguous
+    expected = expected[:, :, 0] if channels == 1 else expected[:, :, [2, 1, 0] if msg.encoding.startswith("rgb")
+                                                                    else [0, 1, 2]]
     np.testing.assert_array_equal(image, expected)
 
 
@@ -246,7 +253,7 @@ def test_each_bad_frame_is_counted_by_kind_logged_with_the_fix_and_the_next_fram
     reject_and_count(node, "image_size", lambda stamp: send_pair(node, stamp, small_image()))
     process_good_frame(node)
     log = node.log_text()
-    assert "rejected (encoding): left image: image encoding 'yuv422' is not supported: publish mono8" in log
+    assert "rejected (encoding): left image: image encoding 'yuv422' is not supported: publish one of 16UC1" in log
     assert "rejected (image_size): left image: image data has" in log and "step is wrong" in log
     assert "rejected (camera_info): left camera_info P = [nan" in log and "publish the calibrated" in log
     assert set(node.diagnostics.values()) >= {f"rejected_{kind}" for kind in REJECTION_KINDS}
@@ -282,7 +289,7 @@ def test_a_burst_of_one_kind_is_logged_once_per_interval_and_counted_in_full(nod
     lines_before = node.log_text().count("rejected (encoding)")
     count_before = node.diagnostics.count("rejected_encoding")
     for _ in range(3):
-        reject_and_count(node, "encoding", lambda s: send_pair(node, s, with_encoding(good_left(), "bgra8")))
+        reject_and_count(node, "encoding", lambda s: send_pair(node, s, with_encoding(good_left(), "yuv422")))
     elapsed = time.monotonic() - started
     lines = node.log_text().count("rejected (encoding)") - lines_before
     # _THROTTLE_S = 5 s: at most one line per started interval (the first may fall in the last test's).

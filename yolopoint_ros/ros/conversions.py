@@ -2,25 +2,30 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, Transform
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.errors import InputError
 from yolopoint_ros.geometry import quaternion_xyzw
 
-# Channels per supported 8-bit encoding; the node hands mono as H×W and colour as H×W×3 BGR.
-_CHANNELS = {"mono8": 1, "bgr8": 3, "rgb8": 3}
-SUPPORTED_ENCODINGS = frozenset(_CHANNELS)
-_UNSUPPORTED_HINT = {
-    "mono16": "16-bit images are not supported: publish mono8 (e.g. scale to 8 bit in the camera driver)",
-    "16UC1": "16-bit images are not supported: publish mono8",
-    "bgra8": "publish bgr8 (drop the alpha channel)",
-    "rgba8": "publish rgb8 (drop the alpha channel)",
+# The node hands mono as H×W uint8 and colour as H×W×3 uint8 BGR. Per encoding: channels, bytes per channel,
+# and whether the channels come in RGB(A) order; a fourth (alpha) channel is dropped.
+_LAYOUTS = {
+    "mono8": (1, 1, False), "8UC1": (1, 1, False), "mono16": (1, 2, False), "16UC1": (1, 2, False),
+    "bgr8": (3, 1, False), "8UC3": (3, 1, False), "rgb8": (3, 1, True),
+    "bgra8": (4, 1, False), "8UC4": (4, 1, False), "rgba8": (4, 1, True),
 }
+SUPPORTED_ENCODINGS = frozenset(_LAYOUTS)
+_ENCODABLE = {"mono8": 1, "bgr8": 3, "rgb8": 3}  # what numpy_to_image writes
+# 16-bit images are stretched to 8 bit between these percentiles of their own values (10- and 12-bit sensors
+# fill only part of the 16-bit range, so a fixed shift would leave them black).
+_STRETCH_PERCENTILES = (0.5, 99.5)
+
 
 # numpy dtype <-> PointField datatype (little-endian, as ROS 2 on every supported platform).
 _FIELD_TYPES: dict[np.dtype, int] = {
@@ -46,38 +51,67 @@ def copy_header(header: Header, frame_id: str | None = None) -> Header:
 
 
 def image_to_numpy(msg: Image) -> np.ndarray:
-    """mono8 -> H×W uint8, bgr8/rgb8 -> H×W×3 uint8 in BGR order. A view of msg.data unless rgb8 or padded.
+    """An Image of any SUPPORTED_ENCODINGS -> H×W uint8 (mono) or H×W×3 uint8 in BGR order. A view of msg.data
+    for unpadded mono8 and bgr8; 16-bit mono is stretched to 8 bit (_STRETCH_PERCENTILES).
 
     Raises InputError for unsupported encodings, empty images and a data size that disagrees with step.
     """
     encoding = msg.encoding
-    channels = _CHANNELS.get(encoding)
-    if channels is None:
-        hint = _UNSUPPORTED_HINT.get(encoding, "publish mono8, bgr8 or rgb8")
-        raise InputError(f"image encoding {encoding!r} is not supported: {hint}")
+    layout = _LAYOUTS.get(encoding)
+    if layout is None:
+        raise InputError(f"image encoding {encoding!r} is not supported: publish one of "
+                         f"{', '.join(sorted(SUPPORTED_ENCODINGS))} (e.g. debayer or convert in the camera driver)")
+    channels, depth, rgb_order = layout
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height == 0 or width == 0:
         raise InputError(f"image is empty ({width}x{height}): the camera published no pixels")
-    row_bytes = width * channels
+    row_bytes = width * channels * depth
     if step < row_bytes:
-        raise InputError(f"image step {step} is smaller than width*channels = {row_bytes} ({encoding}): "
+        raise InputError(f"image step {step} is smaller than width*channels*bytes = {row_bytes} ({encoding}): "
                          "fix the publisher's step field")
     data = np.frombuffer(msg.data, dtype=np.uint8)
     if data.size != step * height:
         raise InputError(f"image data has {data.size} bytes, expected step*height = {step}*{height} = "
                          f"{step * height}: the message is truncated or its step is wrong")
     rows = data.reshape(height, step)[:, :row_bytes]
-    image = rows.reshape(height, width) if channels == 1 else rows.reshape(height, width, 3)
-    if encoding == "rgb8":
+    if depth == 2:
+        return _stretch_to_8bit(np.ascontiguousarray(rows).view(">u2" if msg.is_bigendian else "<u2"))
+    image = rows.reshape(height, width) if channels == 1 else rows.reshape(height, width, channels)[:, :, :3]
+    if rgb_order:
         image = image[:, :, ::-1]
-    # OpenCV needs contiguous rows; only padded or rgb8 images pay for a copy.
+    # OpenCV needs contiguous rows; only padded, reordered or alpha images pay for a copy.
     return np.ascontiguousarray(image)
+
+
+def compressed_to_numpy(msg: CompressedImage) -> np.ndarray:
+    """A CompressedImage (image_transport `compressed`: JPEG or PNG) -> H×W uint8 or H×W×3 uint8 BGR, as
+    image_to_numpy. Raises InputError for data OpenCV cannot decode."""
+    if "compressedDepth" in msg.format:
+        raise InputError(f"compressed image format {msg.format!r} is a depth image: subscribe to the camera's "
+                         "colour or infrared compressed stream")
+    image = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED) if len(msg.data) else None
+    if image is None:
+        raise InputError(f"compressed image data ({len(msg.data)} bytes, format {msg.format!r}) could not be "
+                         "decoded: publish JPEG or PNG (image_transport compressed)")
+    if image.dtype == np.uint16:
+        image = _stretch_to_8bit(image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = np.ascontiguousarray(image[:, :, :3])
+    # image_transport compresses colour as bgr8 whatever the source encoding, and OpenCV decodes to BGR.
+    return image
+
+
+def _stretch_to_8bit(image: np.ndarray) -> np.ndarray:
+    sample = image[::4, ::4]
+    low, high = np.percentile(sample, _STRETCH_PERCENTILES)
+    scale = 255.0 / max(float(high - low), 1.0)
+    return np.clip((image.astype(np.float32) - float(low)) * scale, 0.0, 255.0).astype(np.uint8)
 
 
 def numpy_to_image(image: np.ndarray, header: Header | None = None, encoding: str = "bgr8") -> Image:
     """H×W uint8 (mono8) or H×W×3 uint8 (bgr8 or rgb8, channels taken as they are) -> sensor_msgs/Image."""
     image = np.asarray(image)
-    channels = _CHANNELS.get(encoding)
+    channels = _ENCODABLE.get(encoding)
     if channels is None:
         raise InputError(f"cannot encode an image as {encoding!r}: use mono8, bgr8 or rgb8")
     expected_ndim = 2 if channels == 1 else 3
@@ -90,6 +124,14 @@ def numpy_to_image(image: np.ndarray, header: Header | None = None, encoding: st
     return Image(header=header if header is not None else Header(), height=height, width=width,
                  encoding=encoding, is_bigendian=0, step=width * channels,
                  data=np.ascontiguousarray(image).tobytes())
+
+
+def numpy_to_compressed(image: np.ndarray, header: Header, quality: int = 90) -> CompressedImage:
+    """H×W×3 uint8 BGR -> CompressedImage as image_transport's `compressed` publisher writes it (JPEG)."""
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise InputError(f"image {image.dtype} {image.shape} could not be JPEG-encoded: give H×W×3 uint8 BGR")
+    return CompressedImage(header=header, format="bgr8; jpeg compressed bgr8", data=data.tobytes())
 
 
 def structured_to_pointcloud2(points: np.ndarray, header: Header | None = None) -> PointCloud2:

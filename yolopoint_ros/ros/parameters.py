@@ -61,6 +61,9 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("input_qos", "sensor_data",
               "QoS of the image/camera_info subscriptions: sensor_data (best effort) or reliable",
               choices=("sensor_data", "reliable")),
+    ParamSpec("image_transport", "raw", "raw: sensor_msgs/Image on `image`; compressed: sensor_msgs/CompressedImage "
+              "(JPEG/PNG) on `image/compressed` (image_transport's name, after remapping `image`)",
+              choices=("raw", "compressed")),
     ParamSpec("stereo_queue_size", 10, "left/right images kept while waiting for the other image of a stamp",
               low=1, high=1000),
     ParamSpec("odom_frame", "odom", "frame_id of ~/odometry, ~/path and the parent of /tf", read_only=False,

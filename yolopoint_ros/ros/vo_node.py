@@ -23,7 +23,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
@@ -46,8 +46,10 @@ from yolopoint_ros.ros.client import (
 from yolopoint_ros.ros.conversions import (
     SUPPORTED_ENCODINGS,
     camera_from_info,
+    compressed_to_numpy,
     copy_header,
     image_to_numpy,
+    numpy_to_compressed,
     numpy_to_image,
     pose_from_matrix,
     stamp_to_seconds,
@@ -77,8 +79,8 @@ _UNKNOWN_TWIST_VARIANCE = 1.0e6  # finite (filters reject inf) but large enough 
 
 @dataclass(frozen=True)
 class _Pending:
-    left: Image
-    right: Image | None
+    left: Image | CompressedImage
+    right: Image | CompressedImage | None
     received_monotonic: float
 
 
@@ -134,7 +136,8 @@ class VoNode(Node):
         self._reject_lock = threading.Lock()  # rejections come from the executor and the worker thread
         self._reject_logged_at: dict[str, float] = {}
         self._reject_suppressed: Counter[str] = Counter()
-        self._pairer: StereoPairer[Image] = StereoPairer(values["stereo_queue_size"])
+        self._pairer: StereoPairer[Image | CompressedImage] = StereoPairer(values["stereo_queue_size"])
+        self._compressed = values["image_transport"] == "compressed"
         self._infos: dict[str, CameraInfo | None] = {"left": None, "right": None}
         self._info_camera: tuple[tuple, Camera] | None = None
         self._pending: _Pending | None = None  # the next frame for the worker
@@ -162,6 +165,7 @@ class VoNode(Node):
         self._odometry_pub = self.create_publisher(Odometry, "~/odometry", 10)
         self._path_pub = self.create_publisher(Path, "~/path", 10)
         self._debug_pub = self.create_publisher(Image, "~/debug_image", 2)
+        self._debug_compressed_pub = self.create_publisher(CompressedImage, "~/debug_image/compressed", 2)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
                              durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
@@ -173,16 +177,23 @@ class VoNode(Node):
 
     def _create_subscriptions(self, input_qos: str) -> None:
         qos = qos_profile_sensor_data if input_qos == "sensor_data" else QoSProfile(depth=10)
+        image_type = CompressedImage if self._compressed else Image
         self.create_subscription(CameraInfo, "camera_info", lambda m: self._on_camera_info("left", m), qos)
         if self._stereo:
             self.create_subscription(CameraInfo, "right/camera_info", lambda m: self._on_camera_info("right", m), qos)
-            self.create_subscription(Image, "image", lambda m: self._on_stereo_image("left", m), qos)
-            self.create_subscription(Image, "right/image", lambda m: self._on_stereo_image("right", m), qos)
+            self.create_subscription(image_type, self._image_topic("image"),
+                                     lambda m: self._on_stereo_image("left", m), qos)
+            self.create_subscription(image_type, self._image_topic("right/image"),
+                                     lambda m: self._on_stereo_image("right", m), qos)
         else:
-            self.create_subscription(Image, "image", lambda m: self._submit(m, None), qos)
+            self.create_subscription(image_type, self._image_topic("image"), lambda m: self._submit(m, None), qos)
 
     def _topic(self, name: str) -> str:
         return self.resolve_topic_name(name)
+
+    def _image_topic(self, name: str) -> str:
+        """The image topic as image_transport names it: the (remapped) base topic, plus /compressed."""
+        return self._topic(name) + "/compressed" if self._compressed else name
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         for parameter in parameters:
@@ -283,10 +294,10 @@ class VoNode(Node):
                 images.append(None)
                 continue
             try:
-                image = image_to_numpy(msg)
+                image = compressed_to_numpy(msg) if self._compressed else image_to_numpy(msg)
             except InputError as exc:
-                self._reject("encoding" if msg.encoding not in SUPPORTED_ENCODINGS else "image_size",
-                             f"{side} image: {exc}")
+                bad_encoding = self._compressed or msg.encoding not in SUPPORTED_ENCODINGS
+                self._reject("encoding" if bad_encoding else "image_size", f"{side} image: {exc}")
                 return None
             if image.shape[:2] != (camera.height, camera.width):
                 self._reject("image_size", f"{side} image is {image.shape[1]}x{image.shape[0]} but camera_info "
@@ -349,9 +360,13 @@ class VoNode(Node):
         if self._landmarks_pub is not None:
             self._landmarks_pub.publish(landmarks_to_msg(_landmarks(result), header))
         self._publish_odometry(header, result, stamp_s)
-        if self._debug_pub.get_subscription_count() > 0:
+        raw, compressed = (p.get_subscription_count() > 0 for p in (self._debug_pub, self._debug_compressed_pub))
+        if raw or compressed:
             drawn = draw_debug_image(image, result, self._class_names, *self._previous_tracks)
-            self._debug_pub.publish(numpy_to_image(drawn, header, "bgr8"))
+            if raw:
+                self._debug_pub.publish(numpy_to_image(drawn, header, "bgr8"))
+            if compressed:
+                self._debug_compressed_pub.publish(numpy_to_compressed(drawn, header))
         self._previous_tracks = (result.track_ids, result.features.keypoints_px)
 
     def _publish_odometry(self, header: Header, result: FrameResult, stamp_s: float) -> None:
