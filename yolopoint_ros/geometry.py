@@ -1,4 +1,5 @@
-"""Geometry shared by every layer: 4×4 inverse, rotation <-> quaternion / rotation vector, homography warps."""
+"""Geometry shared by every layer: 4×4 transforms, rotation <-> quaternion / rotation vector, slerp, homography
+warps."""
 
 from __future__ import annotations
 
@@ -32,6 +33,36 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
         q[3] = (R[k, j] - R[j, k]) / s
     q /= np.linalg.norm(q)
     return -q if q[3] < 0 else q
+
+
+def rotation_from_quaternion(q_xyzw) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) -> 3×3 rotation (the quaternion is normalised first)."""
+    x, y, z, w = np.asarray(q_xyzw, dtype=float) / np.linalg.norm(q_xyzw)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def transform_from_quaternion(translation, q_xyzw) -> np.ndarray:
+    """Translation (3) and unit quaternion (x, y, z, w) -> 4×4 rigid transform."""
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_quaternion(q_xyzw)
+    T[:3, 3] = translation
+    return T
+
+
+def slerp(q0, q1, fraction: float) -> np.ndarray:
+    """Spherical linear interpolation of unit quaternions (x, y, z, w) along the shorter arc; fraction 0 -> q0."""
+    q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+    dot = float(np.dot(q0, q1))
+    if dot < 0.0:  # q and -q are the same rotation: take the short way round
+        q1, dot = -q1, -dot
+    if dot > 1.0 - 1e-12:  # (nearly) the same rotation: sin(angle) -> 0, the linear blend is exact to rounding
+        q = q0 + fraction * (q1 - q0)
+    else:
+        angle = np.arccos(dot)
+        q = (np.sin((1.0 - fraction) * angle) * q0 + np.sin(fraction * angle) * q1) / np.sin(angle)
+    return q / np.linalg.norm(q)
 
 
 def rotation_vector(R: np.ndarray) -> np.ndarray:
