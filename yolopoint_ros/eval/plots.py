@@ -1,9 +1,10 @@
-"""PNG figure of one odometry evaluation: top view of both trajectories and the errors over distance."""
+"""PNG figures: one odometry evaluation (top view of both trajectories, errors over distance); a landmark map."""
 
 from __future__ import annotations
 
 import os
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -54,5 +55,31 @@ def plot_evaluation(evaluation: OdometryEvaluation, path: str | os.PathLike, tit
 
     if title:
         figure.suptitle(title)
+    with atomic_path(path, suffix=".png") as tmp:
+        figure.savefig(tmp, dpi=100, format="png")
+
+
+def plot_landmark_map(points_xyz: np.ndarray, trajectory_xyz: np.ndarray, path: str | os.PathLike,
+                      title: str = "") -> None:
+    """Write a PNG top view of map points and the camera path in a REP-103 frame (x forward, y left, z up): x up
+    the page and y increasing to the left, so a car driving forward goes up and its left is on the left (atomic)."""
+    figure = Figure(figsize=(8, 8), layout="constrained")
+    FigureCanvasAgg(figure)
+    top = figure.subplots()
+    if len(points_xyz):
+        cloud = top.scatter(points_xyz[:, 1], points_xyz[:, 0], c=points_xyz[:, 2], s=2, cmap="viridis",
+                            label=f"map points ({len(points_xyz)})")
+        figure.colorbar(cloud, ax=top, label="z [m] (up)", shrink=0.8)
+    if len(trajectory_xyz):
+        top.plot(trajectory_xyz[:, 1], trajectory_xyz[:, 0], color="tab:red", linewidth=1.5, label="camera path")
+        top.plot(trajectory_xyz[0, 1], trajectory_xyz[0, 0], "o", color="tab:green", label="start")
+    top.invert_xaxis()
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("y [m] (left, increasing to the left)")
+    top.set_ylabel("x [m] (forward)")
+    top.set_title(title or "Landmark map, top view")
+    if len(points_xyz) or len(trajectory_xyz):
+        top.legend(loc="best")
+    top.grid(True, alpha=0.3)
     with atomic_path(path, suffix=".png") as tmp:
         figure.savefig(tmp, dpi=100, format="png")
