@@ -4,7 +4,8 @@ odom -> base_link, and /yolopoint_vo/landmarks clouds of the world points in the
 
 Besides one cloud per TF stamp it publishes clouds midway between two TF stamps (their pose is the linear /
 slerp interpolation, here in closed form), CLOUDS_BEFORE_TF clouds stamped before the first TF, and at the end
-one cloud stamped inside the TF history but older than the 10 s TF cache keeps (an extrapolation error).
+one cloud stamped inside the TF history but older than the 10 s TF cache keeps (an extrapolation error), and one
+stamped after the last TF (it waits for TF that never comes). One /tf transform is malformed (zero quaternion).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ YAW_PER_FRAME = 0.02  # rad
 MIDWAY_FRAMES = (3, 7, 11)  # a cloud at k + 0.5 s
 CLOUDS_BEFORE_TF = 3
 STALE_STAMP_NS = START_NS + int(1.5 * S)  # in the TF history, but pruned by the time it comes
+FUTURE_STAMP_NS = START_NS + 30 * S  # after the last TF
 CAMERA_FRAME = "camera_optical"
 TRACK_ID_OFFSET = 1000
 # KITTI/optical camera axes (x right, y down, z forward) in REP-103 base axes (x forward, y left, z up).
@@ -138,6 +140,9 @@ def _publish(delay_s: float, report_path: str) -> None:
     first_T = T_odom_base(*base_pose(0)) @ T_BASE_CAMERA
     for i in range(CLOUDS_BEFORE_TF):
         landmarks_pub.publish(cloud(START_NS - (CLOUDS_BEFORE_TF - i) * S, first_T))
+    bad = transform(START_NS, "odom", "bogus", np.eye(4))
+    bad.transform.rotation.w = 0.0
+    tf_pub.publish(TFMessage(transforms=[bad]))
     wait(0.3)
     static_pub.publish(TFMessage(transforms=[transform(START_NS, "base_link", CAMERA_FRAME, T_BASE_CAMERA)]))
     wait(0.2)
@@ -156,9 +161,10 @@ def _publish(delay_s: float, report_path: str) -> None:
             landmarks_pub.publish(cloud(*payload))
     wait(0.3)
     landmarks_pub.publish(cloud(STALE_STAMP_NS, first_T))
+    landmarks_pub.publish(cloud(FUTURE_STAMP_NS, first_T))
     for publisher in publishers:
         publisher.wait_for_all_acked(Duration(seconds=5))
-    total = CLOUDS_BEFORE_TF + len(mapped_clouds()) + 1
+    total = CLOUDS_BEFORE_TF + len(mapped_clouds()) + 2
     wait(5.0, lambda: bool(diagnostics) and diagnostics[-1]["clouds_received"] == str(total)
          and diagnostics[-1]["waiting_for_tf"] == "0")
     with open(report_path, "w") as out:

@@ -39,7 +39,8 @@ def run_scenario(tmp_path: Path, domain_id: int, tf_delay_s: float, stop_with_si
                PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
                PYTHONUNBUFFERED="1")
     out = tmp_path / "map"
-    command = [sys.executable, "-m", "yolopoint_ros.ros.landmark_map", "--out", str(out), *mapper_flags]
+    command = [sys.executable, "-m", "yolopoint_ros.ros.landmark_map", "--out", str(out), "--tf-timeout", "1.5",
+               *mapper_flags]
     if not stop_with_sigint:
         command += ["--idle-timeout", "4"]
     log = open(tmp_path / "landmark_map.log", "w")  # noqa: SIM115 (closed below)
@@ -64,14 +65,16 @@ def check_map(out: Path, summary: dict, diagnostics: dict, min_waited: int) -> N
     clouds = world.mapped_clouds()
     expected_observations = sum(len(world.visible(T)[0]) for _, T in clouds)
     seen = np.unique(np.concatenate([world.visible(T)[0] for _, T in clouds]))
-    stale = 1
-    assert summary["clouds_received"] == world.CLOUDS_BEFORE_TF + len(clouds) + stale
+    stale = future = 1
+    assert summary["clouds_received"] == world.CLOUDS_BEFORE_TF + len(clouds) + stale + future
     assert summary["clouds_mapped"] == len(clouds)
     assert summary["skipped_before_tf"] == world.CLOUDS_BEFORE_TF
     assert summary["extrapolation_errors"] == stale
     assert summary["clouds_waited_for_tf"] >= min_waited
-    for reason in ("not_connected", "tf_timeout", "queue_full", "bad_cloud"):
+    assert summary["skipped_tf_timeout"] == future
+    for reason in ("not_connected", "queue_full", "bad_cloud"):
         assert summary[f"skipped_{reason}"] == 0, reason
+    assert summary["tf_rejected"] == 1  # the zero quaternion
     assert summary["observations"] == expected_observations
     assert summary["tracks"] == len(seen)
     assert summary["trajectory_poses"] == len(clouds)
@@ -79,6 +82,7 @@ def check_map(out: Path, summary: dict, diagnostics: dict, min_waited: int) -> N
     # the node's /diagnostics said the same
     assert diagnostics["clouds_mapped"] == str(len(clouds))
     assert diagnostics["extrapolation_errors"] == str(stale)
+    assert diagnostics["skipped_tf_timeout"] == str(future)
 
     vertices = read_ply(out / "landmarks.ply")
     assert list(vertices.dtype.names) == ["x", "y", "z", "track_id", "observations"]
@@ -112,7 +116,7 @@ def test_clouds_whose_frames_never_connect_are_skipped_after_the_timeout(tmp_pat
     domain_id = int(os.environ.get("ROS_DOMAIN_ID", "33")) % 100 + 121
     summary, _ = run_scenario(tmp_path, domain_id, tf_delay_s=0.0, stop_with_sigint=True,
                               mapper_flags=("--map-frame", "map", "--tf-timeout", "0.5"))
-    total = world.CLOUDS_BEFORE_TF + len(world.mapped_clouds()) + 1
+    total = world.CLOUDS_BEFORE_TF + len(world.mapped_clouds()) + 2
     assert summary["clouds_received"] == total
     assert summary["skipped_not_connected"] == total
     assert summary["clouds_mapped"] == summary["observations"] == summary["tracks"] == 0

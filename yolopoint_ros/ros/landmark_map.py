@@ -95,6 +95,7 @@ class LandmarkMapNode(Node):
         self.counts: Counter[str] = Counter()
         self._waiting: deque[_Cloud] = deque()
         self._lock = threading.Lock()
+        self._skip_logged_at: dict[str, float] = {}
         self.last_cloud_monotonic = time.monotonic()
         self.create_subscription(PointCloud2, options.landmarks_topic, self._on_cloud, QoSProfile(depth=100))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -162,8 +163,12 @@ class LandmarkMapNode(Node):
             self._waiting = still_waiting
 
     def _skip(self, reason: str, why: str) -> None:
-        self.counts[f"skipped_{reason}"] += 1
-        self.get_logger().warning(f"landmarks cloud skipped ({reason}): {why}", throttle_duration_sec=_THROTTLE_S)
+        key = f"skipped_{reason}"
+        self.counts[key] += 1
+        now = time.monotonic()
+        if now - self._skip_logged_at.get(reason, float("-inf")) >= _THROTTLE_S:  # each reason at most this often
+            self._skip_logged_at[reason] = now
+            self.get_logger().warning(f"landmarks cloud skipped ({reason}, {self.counts[key]} so far): {why}")
 
     def counters(self) -> dict[str, int]:
         keys = ("clouds_received", "clouds_mapped", "clouds_waited_for_tf", *(f"skipped_{r}" for r in SKIP_REASONS),
