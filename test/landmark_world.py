@@ -88,8 +88,8 @@ def _publish(delay_s: float, report_path: str) -> None:
     from std_msgs.msg import Header
     from tf2_msgs.msg import TFMessage
 
-    from yolopoint_ros.geometry import quaternion_xyzw
-    from yolopoint_ros.ros.conversions import structured_to_pointcloud2
+    from yolopoint_ros.ros.client import Landmarks, landmarks_to_msg
+    from yolopoint_ros.ros.conversions import transform_from_matrix
 
     def header(stamp_ns: int, frame_id: str) -> Header:
         msg = Header(frame_id=frame_id)
@@ -97,20 +97,14 @@ def _publish(delay_s: float, report_path: str) -> None:
         return msg
 
     def transform(stamp_ns: int, parent: str, child: str, T: np.ndarray) -> TransformStamped:
-        msg = TransformStamped(header=header(stamp_ns, parent), child_frame_id=child)
-        msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = (
-            float(v) for v in T[:3, 3])
-        q = msg.transform.rotation
-        q.x, q.y, q.z, q.w = (float(v) for v in quaternion_xyzw(T[:3, :3]))
-        return msg
+        return TransformStamped(header=header(stamp_ns, parent), child_frame_id=child,
+                                transform=transform_from_matrix(T))
 
     def cloud(stamp_ns: int, T_odom_camera: np.ndarray) -> PointCloud2:
         track_ids, points = visible(T_odom_camera)
-        table = np.zeros(len(points), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("track_id", "<i4"),
-                                       ("inlier", "u1"), ("descriptor", "<f4", (4,))])
-        table["x"], table["y"], table["z"] = points.T
-        table["track_id"], table["inlier"] = track_ids, 1
-        return structured_to_pointcloud2(table, header(stamp_ns, CAMERA_FRAME))
+        landmarks = Landmarks(points.astype(np.float32), track_ids.astype(np.int32), np.ones(len(points), bool),
+                              np.zeros((len(points), 4), np.float32))
+        return landmarks_to_msg(landmarks, header(stamp_ns, CAMERA_FRAME))
 
     rclpy.init()
     node = rclpy.create_node("landmark_world")

@@ -29,7 +29,7 @@ from yolopoint_ros.data.ply import write_ply
 from yolopoint_ros.errors import ConfigError, ExtrapolationError, InputError, TransformUnavailableError
 from yolopoint_ros.eval.landmarks import LandmarkMap, spread_summary
 from yolopoint_ros.eval.plots import plot_landmark_map
-from yolopoint_ros.ros.conversions import pointcloud2_to_structured
+from yolopoint_ros.ros.client import landmarks_from_msg
 from yolopoint_ros.ros.tf_buffer import TfBuffer
 from yolopoint_ros.transform_tree import DEFAULT_CACHE_S
 
@@ -74,16 +74,6 @@ class _Cloud:
     error: str = ""
 
 
-def landmarks_from_cloud(msg: PointCloud2) -> tuple[np.ndarray, np.ndarray]:
-    """`~/landmarks` -> (track ids (N,), points (N×3, camera frame)); InputError names a missing field."""
-    table = pointcloud2_to_structured(msg)
-    missing = [name for name in ("x", "y", "z", "track_id") if name not in (table.dtype.names or ())]
-    if missing:
-        raise InputError(f"landmarks cloud lacks the fields {', '.join(missing)} (has {table.dtype.names}): "
-                         "subscribe to vo_node's ~/landmarks (stereo mode)")
-    return table["track_id"].astype(np.int64), np.stack([table[a] for a in "xyz"], axis=1).astype(float)
-
-
 class LandmarkMapNode(Node):
     """Looks each cloud up in TF at its stamp; clouds newer than TF wait in a bounded queue, never guessed."""
 
@@ -112,12 +102,13 @@ class LandmarkMapNode(Node):
             if not msg.header.frame_id:
                 raise InputError("landmarks cloud has an empty header.frame_id: the camera frame is needed "
                                  "to look it up in TF")
-            track_ids, points = landmarks_from_cloud(msg)
+            landmarks = landmarks_from_msg(msg)
         except InputError as exc:
             self._skip("bad_cloud", str(exc))
             return
         stamp = msg.header.stamp
-        cloud = _Cloud(stamp.sec * 1_000_000_000 + stamp.nanosec, msg.header.frame_id, track_ids, points,
+        cloud = _Cloud(stamp.sec * 1_000_000_000 + stamp.nanosec, msg.header.frame_id,
+                       landmarks.track_ids.astype(np.int64), landmarks.points.astype(float),
                        time.monotonic() + self.options.tf_timeout_s)
         with self._lock:
             if not self._map_or_skip(cloud):
