@@ -1,0 +1,3 @@
+# The detections of one image.
+std_msgs/Header header
+Detection2D[] detections

@@ -1,0 +1,3 @@
+# A 2D point, in pixels for an image.
+float64 x
+float64 y
