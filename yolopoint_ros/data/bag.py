@@ -17,12 +17,16 @@ from mcap.stream_reader import StreamReader
 from rosbags.interfaces import Connection, QosDurability
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from yolopoint_ros.errors import BagError
 from yolopoint_ros.geometry import quaternion_xyzw
+from yolopoint_ros.interfaces import msg_definitions
 
+# rosbags' Jazzy store knows tf2_msgs; vision_msgs is added from the definitions the install step builds.
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+TYPESTORE.register({name: fields for msgtype, text in msg_definitions("vision_msgs").items()
+                    for name, fields in get_types_from_msg(text, msgtype).items()})
 STORAGES = ("mcap", "sqlite3")
 ROSBAG2_VERSION = 9  # the metadata version ROS 2 Jazzy's rosbag2 writes
 
