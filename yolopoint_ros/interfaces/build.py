@@ -25,15 +25,12 @@ STAMP = PREFIX / ".interfaces-stamp"
 FIX_WHEEL_INCLUDES = INTERFACES_DIR / "fix_wheel_includes.cmake"
 
 
-def _origin(module: str) -> Path | None:
+def _outside_venv(module: str) -> Path | None:
+    """The directory `module` is imported from when that is not this venv (a sourced ROS install), else None."""
     spec = importlib.util.find_spec(module)
-    return Path(spec.origin) if spec and spec.origin else None
-
-
-def _ros_install() -> Path | None:
-    """Where rclpy comes from when that is not this venv (a sourced ROS install), else None."""
-    origin = _origin("rclpy")
-    return origin if origin and not origin.is_relative_to(PREFIX) else None
+    if spec is None or spec.origin is None or Path(spec.origin).is_relative_to(PREFIX):
+        return None
+    return Path(spec.origin).parents[1]
 
 
 def stamp_key() -> str:
@@ -79,13 +76,13 @@ def build(package: str, build_dir: Path) -> None:
 
 
 def main() -> None:
-    ros_install = _ros_install()
+    ros_install = _outside_venv("rclpy")
     if ros_install:
-        missing = [package for package in INTERFACE_PACKAGES if _origin(package) is None]
+        missing = [package for package in INTERFACE_PACKAGES if _outside_venv(package) is None]
         if missing:
-            sys.exit(f"the ROS install of {ros_install} lacks {', '.join(missing)}: install it with "
+            sys.exit(f"the ROS install at {ros_install} lacks {', '.join(missing)}: install it with "
                      f"`apt-get install {' '.join('ros-jazzy-' + p.replace('_', '-') for p in missing)}`")
-        print(f"tf2_msgs and vision_msgs: from the ROS install of {ros_install}, nothing to build")
+        print(f"tf2_msgs and vision_msgs: from the ROS install at {ros_install}, nothing to build")
         return
     if sys.prefix == sys.base_prefix:
         sys.exit(f"{sys.executable} is not a virtualenv: tf2_msgs and vision_msgs are built into a venv's prefix")
