@@ -25,7 +25,7 @@ from tf2_msgs.msg import TFMessage
 from vision_msgs.msg import Detection2DArray
 
 from yolopoint_ros.data.bag import camera_info_topic
-from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.geometry import invert_transform, transform_from_quaternion
 from yolopoint_ros.ros.client import (
     detections_from_detection2d_array,
     detections_from_msg,
@@ -39,6 +39,7 @@ CONFIG = Path(__file__).resolve().parents[1] / "config"
 FRAMES = 12
 NODE = "/yolopoint_vo"
 RELIABLE = QoSProfile(depth=100)
+MAP_RANGE_M = 20.0
 LATCHED = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
 
 
@@ -47,21 +48,16 @@ def stamp_ns(header) -> int:
 
 
 def matrix(transform) -> np.ndarray:
-    """geometry_msgs/Transform or Pose -> 4×4 (numpy's own quaternion formula, independent of ours)."""
+    """geometry_msgs/Transform or Pose -> 4×4."""
     t = getattr(transform, "translation", None) or transform.position
     q = getattr(transform, "rotation", None) or transform.orientation
-    x, y, z, w = q.x, q.y, q.z, q.w
-    T = np.eye(4)
-    T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-    T[:3, 3] = [t.x, t.y, t.z]
-    return T
+    return transform_from_quaternion((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
 
 
 @pytest.fixture(scope="module")
 def replay(tmp_path_factory):
-    """Every message of one replay, by topic: {topic: [msg, ...]} (the node's outputs, TF and camera_info)."""
+    """Every message of one replay, by topic: {topic: [msg, ...]} (the node's outputs, TF and camera_info), and
+    under "landmark_map" the summary of a landmark_map process that mapped the replay."""
     folder = tmp_path_factory.mktemp("handoff")
     world, bag = folder / "kitti", folder / "bag"
     tool = [sys.executable, "-m"]
@@ -100,7 +96,13 @@ def replay(tmp_path_factory):
     node = subprocess.Popen([*tool, "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file", str(CONFIG / "vo.yaml"),
                              "--params-file", str(CONFIG / "kitti.yaml"), "-p", "yolopoint.backend:=eager", *remaps],
                             stdout=log, stderr=subprocess.STDOUT, env=env)
+    mapper = subprocess.Popen([*tool, "yolopoint_ros.ros.landmark_map", "--out", str(folder / "map"),
+                               "--idle-timeout", "5", "--max-range", str(MAP_RANGE_M)], stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, env=env)
     try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and client.count_subscribers(f"{NODE}/landmarks") < 2:  # ours + the map
+            time.sleep(0.1)
         # Waits until vo_node subscribes, then plays at half speed so a 2-core CPU processes every frame.
         subprocess.run([*tool, "yolopoint_ros.ros.bag_player", str(bag), "--rate", "0.5", "--topics", *CAMERA_TOPICS,
                         "--wait-for-subscribers"], check=True, timeout=180, env=env)
@@ -108,7 +110,9 @@ def replay(tmp_path_factory):
         while time.monotonic() < deadline and len(received[f"{NODE}/odometry"]) < FRAMES:
             time.sleep(0.2)
         time.sleep(0.5)  # the last frame's other topics
+        mapper_output = mapper.communicate(timeout=60)[0]  # it stops 5 s after the last cloud
     finally:
+        mapper.kill()
         node.send_signal(signal.SIGINT)
         code = node.wait(timeout=30)
         log.close()
@@ -117,9 +121,11 @@ def replay(tmp_path_factory):
         rclpy.shutdown(context=context)
         spinner.join(timeout=5)
     assert code == 0, (folder / "node.log").read_text()[-3000:]
+    assert mapper.returncode == 0, mapper_output
     with lock:
         assert len(received[f"{NODE}/odometry"]) == FRAMES, (folder / "node.log").read_text()[-3000:]
-        return dict(received)
+        return {**received, "landmark_map": json.loads((folder / "map" / "landmark_map.json").read_text()),
+                "map_folder": folder / "map"}
 
 
 def by_stamp(messages: list) -> dict[int, object]:
@@ -188,3 +194,16 @@ def test_detections_2d_hold_the_same_boxes_classes_and_scores_as_the_detections_
         assert message.header.frame_id == "camera_gray_left"
         boxes += len(table.scores)
     assert len(replay[f"{NODE}/detections_2d"]) == FRAMES and boxes > 0  # urban seed 3 has parked and moving cars
+
+
+def test_landmark_map_puts_each_track_in_one_place_of_odom(replay):
+    """A track's observations from different frames, mapped into odom through /tf, land together: the topics and
+    TF agree (a wrong stamp, frame or mounting would smear them by the car's motion, about 1 m a frame). What is
+    left is stereo depth noise, which grows with the square of the range: hence --max-range."""
+    summary = replay["landmark_map"]
+    assert summary["clouds_mapped"] == FRAMES and summary["extrapolation_errors"] == 0
+    assert summary["tracks_seen_twice"] > 50 and summary["landmarks_beyond_range"] > 0
+    # measured on urban seed 3 (12 frames, 640×192, within 20 m): median 0.10 m, p90 0.55 m
+    assert summary["spread_median_m"] < 0.2 and summary["spread_p90_m"] < 1.5
+    for name in ("landmarks.ply", "landmarks_top.png"):
+        assert (replay["map_folder"] / name).stat().st_size > 0

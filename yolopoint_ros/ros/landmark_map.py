@@ -51,10 +51,12 @@ class MapOptions:
     queue_size: int = 50
     duration_s: float | None = None
     idle_timeout_s: float | None = None
+    max_range_m: float | None = None  # landmarks farther from the camera are not mapped
 
     def __post_init__(self) -> None:
         for flag, value in (("--tf-cache", self.tf_cache_s), ("--tf-timeout", self.tf_timeout_s),
-                            ("--duration", self.duration_s), ("--idle-timeout", self.idle_timeout_s)):
+                            ("--duration", self.duration_s), ("--idle-timeout", self.idle_timeout_s),
+                            ("--max-range", self.max_range_m)):
             if value is not None and not value > 0:
                 raise ConfigError(f"{flag} {value}: must be positive seconds")
         if self.queue_size < 1:
@@ -106,9 +108,13 @@ class LandmarkMapNode(Node):
         except InputError as exc:
             self._skip("bad_cloud", str(exc))
             return
+        in_range = np.ones(len(landmarks.points), bool)
+        if self.options.max_range_m is not None:
+            in_range = np.linalg.norm(landmarks.points, axis=1) <= self.options.max_range_m
+            self.counts["landmarks_beyond_range"] += int(np.count_nonzero(~in_range))
         stamp = msg.header.stamp
         cloud = _Cloud(stamp.sec * 1_000_000_000 + stamp.nanosec, msg.header.frame_id,
-                       landmarks.track_ids.astype(np.int64), landmarks.points.astype(float),
+                       landmarks.track_ids[in_range].astype(np.int64), landmarks.points[in_range].astype(float),
                        time.monotonic() + self.options.tf_timeout_s)
         with self._lock:
             if not self._map_or_skip(cloud):
@@ -163,7 +169,7 @@ class LandmarkMapNode(Node):
 
     def counters(self) -> dict[str, int]:
         keys = ("clouds_received", "clouds_mapped", "clouds_waited_for_tf", *(f"skipped_{r}" for r in SKIP_REASONS),
-                "extrapolation_errors")
+                "extrapolation_errors", "landmarks_beyond_range")
         return {**{key: self.counts[key] for key in keys}, "tf_rejected": self.tf.rejected}
 
     def _publish_diagnostics(self) -> None:
@@ -220,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"how long a cloud waits for its TF (default {MapOptions.tf_timeout_s})")
     parser.add_argument("--queue-size", type=int, default=MapOptions.queue_size, metavar="N",
                         help=f"clouds that may wait for TF at once (default {MapOptions.queue_size})")
+    parser.add_argument("--max-range", type=float, metavar="M",
+                        help="map only landmarks within M metres of the camera (stereo depth noise grows with the "
+                             "square of the range; default: all)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--idle-timeout", type=float, metavar="S",
                         help="stop after S seconds without a landmarks cloud (e.g. after a bag ends)")
@@ -235,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         options = MapOptions(out=args.out, landmarks_topic=args.landmarks, map_frame=args.map_frame,
                              tf_cache_s=args.tf_cache, tf_timeout_s=args.tf_timeout, queue_size=args.queue_size,
-                             duration_s=args.duration, idle_timeout_s=args.idle_timeout)
+                             duration_s=args.duration, idle_timeout_s=args.idle_timeout, max_range_m=args.max_range)
     except ConfigError as exc:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         return 2
