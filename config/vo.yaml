@@ -17,6 +17,10 @@ yolopoint_vo:
     image_transport: "raw"
     # left/right images kept while waiting for the other image of a stamp
     stereo_queue_size: 10
+    # stereo: largest stamp difference of a left/right pair; 0 = identical stamps (hardware-synchronised cameras); for free-running cameras keep it under half the frame period
+    stereo_max_interval_s: 0.0
+    # stereo: baseline (m) for a right camera_info whose P has no Tx (P[0,3] = 0); 0 = take it from the right camera_info
+    stereo_baseline_m: 0.0
     # frame_id of ~/odometry, ~/path and the parent of /tf
     odom_frame: "odom"
     # the robot's body frame (REP-105): child_frame_id of ~/odometry and /tf, parent of the camera frame (the image's frame_id) on /tf_static

@@ -188,6 +188,16 @@ def test_camera_from_info_reads_p_and_the_stereo_baseline():
     assert camera_from_info(mono).cx == 32 and not camera_from_info(mono).is_stereo
 
 
+def test_stereo_baseline_parameter_stands_in_for_a_missing_tx_only():
+    left, right = stereo_infos()
+    right.p = left.p  # each camera calibrated alone: no Tx
+    assert camera_from_info(left, right, baseline_m=0.12).baseline_m == pytest.approx(0.12)
+    _, calibrated = stereo_infos()
+    assert camera_from_info(left, calibrated, baseline_m=0.12).baseline_m == pytest.approx(0.537)  # Tx wins
+    with pytest.raises(InputError, match="stereo_baseline_m"):
+        camera_from_info(left, right)
+
+
 def test_camera_from_info_refuses_unusable_calibrations():
     left, right = stereo_infos()
     right.p = left.p

@@ -283,6 +283,29 @@ def test_unpaired_stereo_images_are_counted_and_the_next_pair_is_processed(node)
     assert "rejected (unpaired): stereo: an image without a partner" in node.log_text()
 
 
+def test_right_stamps_3ms_off_give_no_odometry_with_exact_pairing_and_full_odometry_within_5ms(ros_client, node,
+                                                                                             tmp_path):
+    process_good_frame(node)
+    before = node.diagnostics.count("rejected_unpaired")
+    offset = [node.stamps() for _ in range(3)]
+    for i, stamp in enumerate(offset):
+        node.send(stamp, STEP_M * i, right_offset_ns=3_000_000)
+    # Exact pairing (the default): the offset images wait for a partner of their stamp until a newer pair makes
+    # them stale; then all six are counted.
+    process_good_frame(node)
+    wait_for(lambda: node.diagnostics.count("rejected_unpaired") >= before + 6, what="the unpaired counter")
+    assert not any(node.outputs_for("odometry", stamp) for stamp in offset)
+    loose = VoNodeProcess(ros_client, "loose", tmp_path / "loose.log", ["stereo_max_interval_s:=0.005"])
+    try:
+        loose.wait_until_connected(("image", "camera_info", "right/image", "right/camera_info"))
+        stamps = [node.stamps() for _ in range(4)]
+        odometries = [loose.send_and_wait(stamp, STEP_M * i, right_offset_ns=3_000_000)
+                      for i, stamp in enumerate(stamps)]
+        np.testing.assert_allclose(np.diff([o.pose.pose.position.x for o in odometries]), STEP_M, rtol=0.15)
+    finally:
+        assert loose.stop() == 0, loose.log_text()[-3000:]
+
+
 def test_a_burst_of_one_kind_is_logged_once_per_interval_and_counted_in_full(node):
     process_good_frame(node)
     started = time.monotonic()

@@ -125,8 +125,9 @@ class VoNodeProcess:
             return [m for m in self.received[name] if stamp_of(m) == stamp_ns]
 
     def send(self, stamp_ns: int, camera_z: float, stereo: bool = True, encoding: str = "mono8",
-             info: bool = True, right: bool = True) -> None:
-        left_header, right_header = stamp_header(stamp_ns, "cam_left"), stamp_header(stamp_ns, "cam_right")
+             info: bool = True, right: bool = True, right_offset_ns: int = 0) -> None:
+        left_header = stamp_header(stamp_ns, "cam_left")
+        right_header = stamp_header(stamp_ns + right_offset_ns, "cam_right")
         if info:
             self.publishers["camera_info"].publish(camera_info(left_header, right=False))
             if stereo:
@@ -501,6 +502,18 @@ def test_stereo_pairer_pairs_by_exact_stamp_and_bounds_its_queue():
     assert pairer.add("right", 2, "R2") is None  # L2 was dropped
     assert pairer.add("right", 4, "R4") == ("L4", "R4")
     assert pairer.unpaired == 3  # L2 (queue bound), then L3 and R2, older than the pair of stamp 4
+
+
+def test_approximate_pairing_takes_the_closest_image_within_the_interval_and_drops_older_ones():
+    ms = 1_000_000
+    pairer = StereoPairer(queue_size=5, max_interval_ns=5 * ms)
+    assert pairer.add("right", 96 * ms, "R96") is None
+    assert pairer.add("right", 103 * ms, "R103") is None
+    assert pairer.add("left", 100 * ms, "L100") == ("L100", "R103")  # 3 ms beats 4 ms
+    assert pairer.unpaired == 1  # R96, older than the pair
+    assert pairer.add("left", 200 * ms, "L200") is None
+    assert pairer.add("right", 206 * ms, "R206") is None  # 6 ms: too far apart
+    assert StereoPairer(queue_size=5).add("left", 100 * ms, "L") is None  # exact pairing by default
 
 
 def test_debug_image_draws_keypoints_tracks_and_labelled_boxes():

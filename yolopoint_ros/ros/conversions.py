@@ -184,8 +184,9 @@ def pointcloud2_to_structured(msg: PointCloud2) -> np.ndarray:
     return np.ascontiguousarray(rows).view(dtype).reshape(-1)
 
 
-def camera_from_info(left: CameraInfo, right: CameraInfo | None = None) -> Camera:
-    """A rectified Camera from camera_info: P when set (else K); stereo baseline = -P_right[0,3]/fx.
+def camera_from_info(left: CameraInfo, right: CameraInfo | None = None, baseline_m: float = 0.0) -> Camera:
+    """A rectified Camera from camera_info: P when set (else K); stereo baseline = -P_right[0,3]/fx, or
+    `baseline_m` when that is > 0 and the right P has no Tx (P[0,3] = 0: drivers that calibrate each camera alone).
 
     Raises InputError naming the field for non-finite P/K, zero focal lengths or sizes, and a bad stereo pair.
     """
@@ -205,9 +206,12 @@ def camera_from_info(left: CameraInfo, right: CameraInfo | None = None) -> Camer
     P_right = None
     if right is not None:
         P_right = np.asarray(right.p, dtype=float).reshape(3, 4)
+        if P_right[0, 3] == 0.0 and baseline_m > 0.0:
+            P_right[0, 3] = -P_right[0, 0] * baseline_m
         if P_right[0, 0] == 0.0 or P_right[0, 3] >= 0.0:
             raise InputError(f"right camera_info P[0,3] = {P_right[0, 3]} gives no stereo baseline: it must be "
-                             "-fx*baseline (negative) as in a rectified stereo calibration")
+                             "-fx*baseline (negative) as in a rectified stereo calibration, or set the node "
+                             "parameter stereo_baseline_m")
     camera = Camera.from_projections(P_left, P_right, int(left.width), int(left.height))
     if right is not None and (right.width, right.height) != (left.width, left.height):
         raise InputError(f"left camera_info is {left.width}x{left.height} but the right one is "

@@ -66,6 +66,11 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               choices=("raw", "compressed")),
     ParamSpec("stereo_queue_size", 10, "left/right images kept while waiting for the other image of a stamp",
               low=1, high=1000),
+    ParamSpec("stereo_max_interval_s", 0.0, "stereo: largest stamp difference of a left/right pair; 0 = identical "
+              "stamps (hardware-synchronised cameras); for free-running cameras keep it under half the frame period",
+              low=0.0, high=1.0),
+    ParamSpec("stereo_baseline_m", 0.0, "stereo: baseline (m) for a right camera_info whose P has no Tx "
+              "(P[0,3] = 0); 0 = take it from the right camera_info", low=0.0, high=100.0),
     ParamSpec("odom_frame", "odom", "frame_id of ~/odometry, ~/path and the parent of /tf", read_only=False,
               allow_empty=False),
     ParamSpec("base_frame", "base_link", "the robot's body frame (REP-105): child_frame_id of ~/odometry and /tf, "

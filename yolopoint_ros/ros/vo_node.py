@@ -136,7 +136,9 @@ class VoNode(Node):
         self._reject_lock = threading.Lock()  # rejections come from the executor and the worker thread
         self._reject_logged_at: dict[str, float] = {}
         self._reject_suppressed: Counter[str] = Counter()
-        self._pairer: StereoPairer[Image | CompressedImage] = StereoPairer(values["stereo_queue_size"])
+        self._pairer: StereoPairer[Image | CompressedImage] = StereoPairer(
+            values["stereo_queue_size"], round(values["stereo_max_interval_s"] * 1e9))
+        self._baseline_m = values["stereo_baseline_m"]
         self._compressed = values["image_transport"] == "compressed"
         self._infos: dict[str, CameraInfo | None] = {"left": None, "right": None}
         self._info_camera: tuple[tuple, Camera] | None = None
@@ -210,9 +212,11 @@ class VoNode(Node):
         pair = self._pairer.add(side, stamp_ns, msg)
         if self._pairer.unpaired > unpaired_before:
             self._reject("unpaired",
-                         f"stereo: an image without a partner of the same stamp on {self._topic('image')} / "
-                         f"{self._topic('right/image')} was dropped ({self._pairer.unpaired} so far); both cameras "
-                         "must be stamped identically", self._pairer.unpaired - unpaired_before)
+                         f"stereo: an image without a partner on {self._topic('image')} / "
+                         f"{self._topic('right/image')} was dropped ({self._pairer.unpaired} so far): pairs need "
+                         f"stamps at most stereo_max_interval_s = {self._pairer.max_interval_ns * 1e-9} s apart "
+                         "(raise it for cameras that are not hardware-synchronised)",
+                         self._pairer.unpaired - unpaired_before)
         if pair is not None:
             self._submit(*pair)
 
@@ -283,7 +287,7 @@ class VoNode(Node):
         left, right = self._infos["left"], self._infos["right"] if self._stereo else None
         key = tuple((tuple(info.p), tuple(info.k), info.width, info.height) for info in (left, right) if info)
         if self._info_camera is None or self._info_camera[0] != key:
-            self._info_camera = (key, camera_from_info(left, right))
+            self._info_camera = (key, camera_from_info(left, right, self._baseline_m))
         return self._info_camera[1]
 
     def _images(self, pending: _Pending, camera: Camera) -> tuple[np.ndarray, np.ndarray | None] | None:
