@@ -205,7 +205,7 @@ def camera_from_info(left: CameraInfo, right: CameraInfo | None = None, baseline
         P_left = np.hstack([np.asarray(left.k, dtype=float).reshape(3, 3), np.zeros((3, 1))])
     P_right = None
     if right is not None:
-        P_right = np.asarray(right.p, dtype=float).reshape(3, 4)
+        P_right = np.array(right.p, dtype=float).reshape(3, 4)  # a copy: the message stays as it is
         if P_right[0, 3] == 0.0 and baseline_m > 0.0:
             P_right[0, 3] = -P_right[0, 0] * baseline_m
         if P_right[0, 0] == 0.0 or P_right[0, 3] >= 0.0:
