@@ -83,8 +83,8 @@ yolopoint_vo:
     sigma_rotation_deg: 0.1
     # inlier count at which the step sigmas apply (they scale with 1/inliers)
     reference_inliers: 200
-    # covariance factor when LOST
-    lost_covariance_scale: 10000.0
+    # variance factor of a LOST step (whose sigmas are the guessed step's length and angle on top of a one-inlier step's)
+    lost_covariance_scale: 1.0
     # Settings of the yolopoint frontend (official weights were tuned with detection_threshold 0.12, nms_radius 8)
     yolopoint:
       # keypoint heatmap probability to keep a point

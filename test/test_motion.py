@@ -10,6 +10,7 @@ from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.motion import (
     estimate_essential,
     estimate_pnp,
+    lost_step_covariance,
     step_covariance,
     transform_from_rvec,
 )
@@ -116,8 +117,18 @@ def test_essential_recovers_rotation_and_direction_of_travel(method):
 def test_step_covariance_is_finite_and_grows_as_inliers_drop():
     config = VOConfig()
     variances = [np.diag(step_covariance(n, config)) for n in (500, 100, 20, 0)]
-    lost = np.diag(step_covariance(0, config, lost=True))
     for more, fewer in zip(variances, variances[1:], strict=False):
         assert np.all(fewer > more)
-    assert np.all(lost > variances[-1])
-    assert np.all(np.isfinite(lost))
+
+
+def test_lost_step_sigma_is_the_guessed_steps_own_size_on_top_of_a_one_inlier_step():
+    config = VOConfig()
+    guess = np.eye(4)
+    guess[:3, :3], guess[:3, 3] = cv2.Rodrigues(np.array([0.0, 0.02, 0.0]))[0], [0.0, 0.0, 1.2]
+    lost = np.diag(lost_step_covariance(guess, config))
+    one_inlier = np.diag(step_covariance(1, config))
+    np.testing.assert_allclose(lost, one_inlier + np.array([1.2**2] * 3 + [0.02**2] * 3))
+    # Bounded: a 1.2 m guess gives a sigma of about 1.2 m, not the hundreds of m² of a blind scale factor.
+    assert np.all(np.isfinite(lost)) and lost[0] < 2.0
+    scaled = np.diag(lost_step_covariance(guess, VOConfig(lost_covariance_scale=4.0)))
+    np.testing.assert_allclose(scaled, 4.0 * lost)

@@ -118,7 +118,8 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("sigma_rotation_deg", "step rotation sigma at reference_inliers inliers", 0.0, 180.0),
     _vo("reference_inliers", "inlier count at which the step sigmas apply (they scale with 1/inliers)",
         1, 100000),
-    _vo("lost_covariance_scale", "covariance factor when LOST", 1.0, 1.0e12),
+    _vo("lost_covariance_scale", "variance factor of a LOST step (whose sigmas are the guessed step's length and "
+        "angle on top of a one-inlier step's)", 1.0, 1.0e12),
 )
 
 def _yolopoint(name: str, description: str, low: float | None = None, high: float | None = None,

@@ -65,11 +65,12 @@ class VOConfig:
     # On LOST: 'constant_velocity' repeats the last good step, 'identity' stands still.
     lost_motion: str = "constant_velocity"
     # Step covariance at reference_inliers inliers: sigma of translation (m, > 0) and rotation (deg, > 0);
-    # it scales with reference_inliers / inliers, and by lost_covariance_scale (>= 1) when LOST.
+    # it scales with reference_inliers / inliers. A LOST step's sigmas are the guessed step's own length and
+    # angle on top of a one-inlier step's, its variances times lost_covariance_scale (>= 1).
     sigma_translation_m: float = 0.02
     sigma_rotation_deg: float = 0.1
     reference_inliers: int = 200
-    lost_covariance_scale: float = 1.0e4
+    lost_covariance_scale: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from yolopoint_ros.camera import Camera
-from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.geometry import invert_transform, rotation_vector
 from yolopoint_ros.vo.config import VOConfig
 
 _ESSENTIAL_METHODS = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC}
@@ -98,15 +98,25 @@ def estimate_essential(keypoints_prev_px: np.ndarray, keypoints_cur_px: np.ndarr
     return MotionEstimate(T_prev_cam, inliers.astype(np.int64))
 
 
-def step_covariance(num_inliers: int, config: VOConfig, lost: bool = False) -> np.ndarray:
-    """6×6 diagonal covariance (x, y, z m², rot_x, rot_y, rot_z rad²) of one step.
+def step_covariance(num_inliers: int, config: VOConfig) -> np.ndarray:
+    """6×6 diagonal covariance (x, y, z m², rot_x, rot_y, rot_z rad²) of an estimated step.
 
     A heuristic, not a propagated estimate: variances scale with reference_inliers / inliers, so they
-    grow as inliers drop, and by lost_covariance_scale when the step is a guess.
+    grow as inliers drop.
     """
     scale = config.reference_inliers / max(num_inliers, 1)
-    if lost:
-        scale *= config.lost_covariance_scale
-    sigma_rotation_rad = np.deg2rad(config.sigma_rotation_deg)
-    variances = np.array([config.sigma_translation_m**2] * 3 + [sigma_rotation_rad**2] * 3)
-    return np.diag(variances * scale)
+    return np.diag(_reference_variances(config) * scale)
+
+
+def lost_step_covariance(T_guess: np.ndarray, config: VOConfig) -> np.ndarray:
+    """6×6 diagonal covariance of a LOST step, whose motion is a guess (the last good step, or standing still):
+    its sigmas are the guess's own length and angle on top of those of a step with a single inlier, times
+    lost_covariance_scale. A bounded term that the pose then carries, as a dead-reckoning gap should."""
+    guess = np.array([float(np.linalg.norm(T_guess[:3, 3]))] * 3
+                     + [float(np.linalg.norm(rotation_vector(T_guess[:3, :3])))] * 3)
+    variances = guess**2 + _reference_variances(config) * config.reference_inliers
+    return np.diag(variances * config.lost_covariance_scale)
+
+
+def _reference_variances(config: VOConfig) -> np.ndarray:
+    return np.array([config.sigma_translation_m**2] * 3 + [np.deg2rad(config.sigma_rotation_deg) ** 2] * 3)

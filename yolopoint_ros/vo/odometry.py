@@ -19,6 +19,7 @@ from yolopoint_ros.vo.motion import (
     MotionEstimate,
     estimate_essential,
     estimate_pnp,
+    lost_step_covariance,
     step_covariance,
 )
 from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, triangulate_rectified
@@ -118,9 +119,11 @@ class VisualOdometry:
             self._last_good_step = step
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
-        # The first frame's identity step is exact by definition: give it the reference covariance.
-        covariance = step_covariance(self.config.reference_inliers if state is TrackingState.INITIALIZING
-                                     else num_inliers, self.config, lost=state is TrackingState.LOST)
+        if state is TrackingState.LOST:
+            covariance = lost_step_covariance(step, self.config)
+        else:  # the first frame's identity step is exact by definition: give it the reference covariance
+            covariance = step_covariance(self.config.reference_inliers if state is TrackingState.INITIALIZING
+                                         else num_inliers, self.config)
         return FrameResult(
             stamp_s=frame.stamp_s, index=frame.index, T_world_cam=self._T_world_cam.copy(), T_prev_cam=step,
             state=state, features=left, track_ids=track_ids, dynamic_keypoints_px=filtered.dynamic_keypoints_px,
