@@ -31,9 +31,11 @@ yolopoint_vo:
     camera_mount_xyz: [0.0, 0.0, 0.0]
     # mounting base_frame -> camera: roll, pitch, yaw (rad) of the camera's body axes (x forward) in base_frame axes; the optical rotation (z forward) is added
     camera_mount_rpy: [0.0, 0.0, 0.0]
+    # ground robot: odometry constrained to x, y and yaw in odom_frame (z, roll and pitch zero, as rtabmap's Force3DoF)
+    planar: false
     # poses kept in ~/path (oldest dropped first)
     path_length: 1000
-    # KITTI poses file (T_world_cam, camera axes) written and flushed per frame; restarted on reset; empty = none
+    # KITTI poses file (the camera's poses in odom, camera axes) written and flushed per frame; restarted by ~/reset and a bag loop; empty = none
     trajectory_file: ""
     # stereo (left-right triangulation + PnP, metric) or mono (essential matrix, unit steps)
     mode: "stereo"

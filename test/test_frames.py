@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from yolopoint_ros.geometry import invert_transform, rotation_from_rpy, rotation_vector
-from yolopoint_ros.ros.frames import base_covariance, base_motion, mount_transform
+from yolopoint_ros.ros.frames import PLANAR_VARIANCE, BaseOdometry, base_covariance, base_motion, mount_transform
 
 
 def transform(rvec, t) -> np.ndarray:
@@ -64,3 +64,51 @@ def test_base_covariance_is_the_first_order_image_of_a_camera_perturbation():
     covariance = np.diag([1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
     np.testing.assert_allclose(base_covariance(covariance, T_base_cam), jacobian @ covariance @ jacobian.T,
                                rtol=1e-4, atol=1e-6)
+
+
+def test_propagated_covariance_turns_heading_error_into_sideways_position_error_with_distance():
+    """Driving straight 1 m per step with a yaw sigma per step: the lateral (y) variance grows faster than linearly
+    with distance, as a heading error times the distance travelled; summing step covariances would keep it flat."""
+    odometry = BaseOdometry(mount_transform((0, 0, 0), (0, 0, 0)))
+    step_cam = transform([0, 0, 0], [0, 0, 1.0])  # camera z forward = base x forward
+    yaw_sigma = 0.01
+    covariance_cam = np.diag([1e-8, 1e-8, 1e-8, 1e-8, yaw_sigma**2, 1e-8])  # camera -y axis = base yaw
+    lateral = []
+    for _ in range(20):
+        odometry.step(step_cam, covariance_cam)
+        lateral.append(odometry.covariance_odom[1, 1])
+    np.testing.assert_allclose(odometry.T_odom_base[:3, 3], [20.0, 0, 0], atol=1e-12)
+    # sum_k (k·σ)² over k = 1..19: the heading errors of the earlier steps, carried over the later metres
+    expected = yaw_sigma**2 * sum(k**2 for k in range(20))
+    assert lateral[-1] == pytest.approx(expected, rel=1e-3)
+    assert lateral[-1] / lateral[9] > 6  # cubic, not linear, growth
+    assert odometry.covariance_odom[5, 5] == pytest.approx(20 * yaw_sigma**2, rel=1e-6)
+
+
+def test_reset_puts_the_base_at_a_pose_and_a_gap_adds_its_uncertainty():
+    odometry = BaseOdometry(mount_transform((0, 0, 0), (0, 0, 0)))
+    pose = transform([0, 0, np.pi / 2], [3.0, 4.0, 0.0])
+    odometry.reset(pose, np.diag([0.5, 0.1, 0.0, 0.0, 0.0, 0.01]))
+    np.testing.assert_allclose(odometry.covariance_odom, np.diag([0.5, 0.1, 0.0, 0.0, 0.0, 0.01]), atol=1e-12)
+    odometry.step(transform([0, 0, 0], [0, 0, 1.0]), np.zeros((6, 6)))
+    np.testing.assert_allclose(odometry.T_odom_base[:3, 3], [3.0, 5.0, 0.0], atol=1e-12)  # forward = +y after 90°
+    before = odometry.covariance_odom.copy()
+    odometry.add_uncertainty(np.diag([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))  # 1 m² along the camera's z = base x
+    np.testing.assert_allclose(odometry.T_odom_base[:3, 3], [3.0, 5.0, 0.0], atol=1e-12)  # the pose stays
+    assert odometry.covariance_odom[1, 1] == pytest.approx(before[1, 1] + 1.0)  # base x points along odom y
+
+
+def test_planar_odometry_keeps_x_y_yaw_of_a_pitched_bumpy_camera():
+    T_base_cam = mount_transform((0.5, 0, 1.2), (0, np.deg2rad(10), 0))
+    odometry = BaseOdometry(T_base_cam, planar=True)
+    rng = np.random.default_rng(0)
+    for k in range(30):
+        bump = transform(rng.normal(0, 0.01, 3), [0.0, 0.0, 0.0])
+        T_step_base = transform([0, 0, 0.02], [1.0, 0, 0.05 * (-1) ** k]) @ bump
+        odometry.step(invert_transform(T_base_cam) @ T_step_base @ T_base_cam, np.eye(6) * 1e-4)
+    T = odometry.T_odom_base
+    assert T[2, 3] == 0.0 and np.allclose(T[2, :3], [0, 0, 1]) and np.allclose(T[:3, 2], [0, 0, 1])
+    assert T[0, 3] > 20 and abs(np.arctan2(T[1, 0], T[0, 0])) > 0.3  # it drove and turned
+    covariance = odometry.covariance_odom
+    np.testing.assert_allclose(np.diag(covariance)[[2, 3, 4]], PLANAR_VARIANCE)
+    assert np.all(covariance[[2, 3, 4]][:, [0, 1, 5]] == 0)

@@ -11,7 +11,7 @@ from std_msgs.msg import Header
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.errors import InputError
-from yolopoint_ros.geometry import quaternion_xyzw
+from yolopoint_ros.geometry import quaternion_xyzw, transform_from_quaternion
 
 # The node hands mono as H×W uint8 and colour as H×W×3 uint8 BGR. Per encoding: channels, bytes per channel,
 # and whether the channels come in RGB(A) order; a fourth (alpha) channel is dropped.
@@ -226,6 +226,12 @@ def pose_from_matrix(T: np.ndarray) -> Pose:
     pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (
         float(q) for q in quaternion_xyzw(T[:3, :3]))
     return pose
+
+
+def pose_to_matrix(pose: Pose) -> np.ndarray:
+    """geometry_msgs/Pose -> 4×4 transform (the orientation normalised)."""
+    q = pose.orientation
+    return transform_from_quaternion((pose.position.x, pose.position.y, pose.position.z), (q.x, q.y, q.z, q.w))
 
 
 def transform_from_matrix(T: np.ndarray) -> Transform:

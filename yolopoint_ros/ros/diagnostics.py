@@ -26,7 +26,9 @@ class PipelineStats:
         self.processed = 0
         self.dropped = 0  # overwritten by a newer frame before the pipeline took it
         self.rejected: Counter[str] = Counter()  # per REJECTION_KINDS entry
-        self.resets = 0
+        self.resets = 0  # back to the origin or to a given pose (~/reset, ~/set_pose, a bag loop)
+        self.restarts = 0  # the engine restarted, the odometry went on from its last pose (REP-105)
+        self.paused_frames = 0  # frames that came while ~/pause held the pipeline
         self.lost = 0  # frames whose motion could not be estimated (the 1 Hz `state` shows only the last)
         self.last: FrameResult | None = None
         self._period_start = time.monotonic()
@@ -39,7 +41,7 @@ class PipelineStats:
         self._period_frames += 1
         self.last = result
 
-    def status(self, name: str, hardware_id: str, unpaired: int) -> DiagnosticStatus:
+    def status(self, name: str, hardware_id: str, unpaired: int, paused: bool = False) -> DiagnosticStatus:
         """The status of the period since the previous call (rate) and of the recent frames (latency)."""
         now = time.monotonic()
         rate_hz = self._period_frames / max(now - self._period_start, 1e-9)
@@ -57,6 +59,8 @@ class PipelineStats:
             **{f"rejected_{kind}": str(self.rejected[kind]) for kind in REJECTION_KINDS},
             "stereo_unpaired": str(unpaired),
             "resets": str(self.resets),
+            "restarts": str(self.restarts),
+            "frames_paused": str(self.paused_frames),
             "frames_lost": str(self.lost),
             "keypoints": str(len(last.features)) if last else "0",
             "dynamic_keypoints": str(len(last.dynamic_keypoints_px)) if last else "0",
@@ -64,7 +68,9 @@ class PipelineStats:
             "inliers": str(last.num_inliers) if last else "0",
             "state": state.value if state else "waiting",
         }
-        if state is None:
+        if paused:
+            level, message = DiagnosticStatus.WARN, "paused: call ~/resume to go on"
+        elif state is None:
             level, message = DiagnosticStatus.WARN, "waiting for images and camera_info"
         else:
             level, message = _LEVELS[state], f"tracking {state.value}"

@@ -82,11 +82,13 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("camera_mount_rpy", (0.0, 0.0, 0.0), "mounting base_frame -> camera: roll, pitch, yaw (rad) of the "
               "camera's body axes (x forward) in base_frame axes; the optical rotation (z forward) is added",
               size=3),
+    ParamSpec("planar", False, "ground robot: odometry constrained to x, y and yaw in odom_frame (z, roll and pitch "
+              "zero, as rtabmap's Force3DoF)"),
     ParamSpec("path_length", 1000, "poses kept in ~/path (oldest dropped first)", read_only=False,
               low=1, high=1_000_000),
     ParamSpec("trajectory_file", "",
-              "KITTI poses file (T_world_cam, camera axes) written and flushed per frame; restarted on reset; "
-              "empty = none"),
+              "KITTI poses file (the camera's poses in odom, camera axes) written and flushed per frame; "
+              "restarted by ~/reset and a bag loop; empty = none"),
 )
 
 VO_PARAMS: tuple[ParamSpec, ...] = (

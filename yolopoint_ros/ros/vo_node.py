@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import threading
 import time
@@ -14,15 +15,16 @@ import numpy as np
 import rclpy
 import rclpy.utilities
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, TransformStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
@@ -52,12 +54,13 @@ from yolopoint_ros.ros.conversions import (
     numpy_to_compressed,
     numpy_to_image,
     pose_from_matrix,
+    pose_to_matrix,
     stamp_to_seconds,
     transform_from_matrix,
 )
 from yolopoint_ros.ros.debug_image import draw_debug_image
 from yolopoint_ros.ros.diagnostics import PipelineStats
-from yolopoint_ros.ros.frames import base_covariance, base_motion, mount_transform, rotate_covariance
+from yolopoint_ros.ros.frames import BaseOdometry, camera_pose, mount_transform
 from yolopoint_ros.ros.parameters import (
     ALL_PARAMS,
     CLASS_NAMES_DESCRIPTION,
@@ -67,8 +70,9 @@ from yolopoint_ros.ros.parameters import (
     yolopoint_settings_from,
 )
 from yolopoint_ros.ros.stereo_sync import StereoPairer
+from yolopoint_ros.vo.motion import lost_step_covariance
 from yolopoint_ros.vo.odometry import VisualOdometry
-from yolopoint_ros.vo.types import Frame, FrameResult
+from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
 
 NODE_NAME = "yolopoint_vo"
 _THROTTLE_S = 5.0  # each kind of rejected frame is logged at most once per interval
@@ -110,6 +114,7 @@ class VoNode(Node):
         self._config = vo_config_from(values)
         self._stereo = self._config.mode == "stereo"
         self._T_base_cam = mount_transform(values["camera_mount_xyz"], values["camera_mount_rpy"])
+        self._odometry = BaseOdometry(self._T_base_cam, values["planar"])
         self._static_edge: tuple[str, str] | None = None  # (base, camera) frames last sent on /tf_static
 
         from yolopoint_ros.features.factory import make_frontend  # the frontend may pull in torch
@@ -130,6 +135,11 @@ class VoNode(Node):
         self._vo: VisualOdometry | None = None
         self._vo_camera: Camera | None = None
         self._vo_lock = threading.Lock()
+        # Reset, set-pose and resume requests: queued by the executor, applied by the worker before its next frame,
+        # so no service waits for a frame in progress.
+        self._requests: deque[tuple[str, np.ndarray | None, np.ndarray | None]] = deque()
+        self._paused = False
+        self._last_step_cam = np.eye(4)  # the camera's last step: the guess for a gap after a restart
         self._reset_outputs()
 
         self._stats = PipelineStats()
@@ -150,6 +160,9 @@ class VoNode(Node):
         self._create_publishers()
         self._create_subscriptions(values["input_qos"])
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(Trigger, "~/pause", self._on_pause)
+        self.create_service(Trigger, "~/resume", self._on_resume)
+        self.create_subscription(PoseWithCovarianceStamped, "~/set_pose", self._on_set_pose, 10)
         self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._worker = threading.Thread(target=self._work, name="vo_worker", daemon=True)
         self._worker.start()
@@ -246,6 +259,9 @@ class VoNode(Node):
 
     def _hand_to_worker(self, frame: _Pending) -> None:
         """Newest frame wins: a frame still waiting for the worker is replaced (and counted as dropped)."""
+        if self._paused:
+            self._stats.paused_frames += 1
+            return
         with self._wakeup:
             if self._pending is not None:
                 self._stats.dropped += 1
@@ -265,6 +281,8 @@ class VoNode(Node):
             except YolopointError as exc:
                 self._reject("invalid", f"frame skipped: {exc}")
             except Exception as exc:  # noqa: BLE001  (the node keeps running whatever one frame does)
+                if not self.context.ok():
+                    return  # shut down from outside mid-frame: nothing left to publish to
                 self._reject("internal", f"frame skipped after an unexpected error: {exc!r} (please report it)")
 
     def _reject(self, kind: str, reason: str, count: int = 1) -> None:
@@ -322,6 +340,7 @@ class VoNode(Node):
         left, right = images
         stamp_s = stamp_to_seconds(pending.left.header.stamp)
         with self._vo_lock:
+            self._apply_requests_locked()
             last_s = self._last_stamp_s
             if last_s is not None and last_s - _LOOP_JUMP_S < stamp_s <= last_s:
                 kind, what = ("duplicate_stamp", "repeats") if stamp_s == last_s else ("old_stamp", "is older than")
@@ -334,16 +353,18 @@ class VoNode(Node):
                 self._reset_locked()
             if self._vo is None or self._vo_camera != camera:
                 if self._vo is not None:
-                    self.get_logger().warning("camera_info changed: odometry restarts from the origin")
-                    self._reset_locked()
+                    self.get_logger().warning("camera_info changed: the VO restarts, the odometry goes on from "
+                                              "its last pose")
+                    self._restart_locked()
                 self._vo = VisualOdometry(self._frontend, camera, self._config)
                 self._vo_camera = camera
             result = self._vo.process(Frame(stamp_s, left, right, index=self._frame_index))
             if not all(np.all(np.isfinite(a)) for a in (result.T_world_cam, result.T_prev_cam, result.covariance)):
-                # Never publish NaN: restart the engine from its origin rather than poison every later pose.
+                # Never publish NaN: restart the engine rather than poison every later pose.
                 self._reject("non_finite", f"the VO engine returned a non-finite pose or covariance at "
-                             f"{stamp_s:.3f} s: odometry reset (please report this with the input)")
-                self._reset_locked()
+                             f"{stamp_s:.3f} s: the VO restarts, the odometry goes on from its last pose "
+                             "(please report this with the input)")
+                self._restart_locked()
                 return
             self._frame_index += 1
             self._publish(pending.left, left, result, stamp_s)
@@ -352,9 +373,11 @@ class VoNode(Node):
 
     # --- output -----------------------------------------------------------------------------------------
     def _publish(self, msg: Image, image: np.ndarray, result: FrameResult, stamp_s: float) -> None:
+        T_step, step_covariance = self._odometry.step(result.T_prev_cam, result.covariance)
+        self._last_step_cam = result.T_prev_cam
         # The pose is on disk before any message announces the frame.
         if self._trajectory is not None:
-            self._trajectory.write(result.T_world_cam, result.stamp_s)
+            self._trajectory.write(camera_pose(self._odometry.T_odom_base, self._T_base_cam), result.stamp_s)
         header = copy_header(msg.header)
         self._keypoints_pub.publish(keypoints_to_msg(Keypoints.from_features(result.features, result.track_ids),
                                                      header))
@@ -363,7 +386,7 @@ class VoNode(Node):
         self._detections_2d_pub.publish(detections_to_detection2d_array(detections, self._class_names, header))
         if self._landmarks_pub is not None:
             self._landmarks_pub.publish(landmarks_to_msg(_landmarks(result), header))
-        self._publish_odometry(header, result, stamp_s)
+        self._publish_odometry(header, result, T_step, step_covariance, stamp_s)
         raw, compressed = (p.get_subscription_count() > 0 for p in (self._debug_pub, self._debug_compressed_pub))
         if raw or compressed:
             drawn = draw_debug_image(image, result, self._class_names, *self._previous_tracks)
@@ -373,18 +396,16 @@ class VoNode(Node):
                 self._debug_compressed_pub.publish(numpy_to_compressed(drawn, header))
         self._previous_tracks = (result.track_ids, result.features.keypoints_px)
 
-    def _publish_odometry(self, header: Header, result: FrameResult, stamp_s: float) -> None:
+    def _publish_odometry(self, header: Header, result: FrameResult, T_step: np.ndarray,
+                          step_covariance: np.ndarray, stamp_s: float) -> None:
         odom_frame, base_frame = self.get_parameter("odom_frame").value, self.get_parameter("base_frame").value
-        T_odom_base = base_motion(result.T_world_cam, self._T_base_cam)
-        T_step = base_motion(result.T_prev_cam, self._T_base_cam)
-        step_covariance = base_covariance(result.covariance, self._T_base_cam)
-        self._pose_covariance += rotate_covariance(step_covariance, T_odom_base[:3, :3])
+        T_odom_base = self._odometry.T_odom_base
         dt = stamp_s - self._last_stamp_s if self._last_stamp_s is not None else 0.0
 
         odometry = Odometry(header=copy_header(header, odom_frame), child_frame_id=base_frame)
         odometry.pose.pose = pose_from_matrix(T_odom_base)
-        odometry.pose.covariance = self._pose_covariance.reshape(-1).tolist()
-        if dt > 0.0:
+        odometry.pose.covariance = self._odometry.covariance_odom.reshape(-1).tolist()
+        if dt > 0.0 and result.state is not TrackingState.INITIALIZING:
             # Twist in the child frame: the step's translation and rotation over its duration.
             linear, angular = T_step[:3, 3] / dt, rotation_vector(T_step[:3, :3]) / dt
             twist = odometry.twist.twist
@@ -392,7 +413,7 @@ class VoNode(Node):
             twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in angular)
             odometry.twist.covariance = (step_covariance / dt**2).reshape(-1).tolist()
         else:
-            # First frame after start or reset: no step yet, so the (zero) twist is not to be trusted.
+            # First frame after start, reset or restart: no step yet, so the (zero) twist is not to be trusted.
             odometry.twist.covariance = (np.eye(6) * _UNKNOWN_TWIST_VARIANCE).reshape(-1).tolist()
         self._odometry_pub.publish(odometry)
         if self.get_parameter("publish_tf").value:
@@ -425,41 +446,91 @@ class VoNode(Node):
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [self._stats.status(f"{self.get_fully_qualified_name()}: visual odometry", self._frontend.name,
-                                           self._pairer.unpaired)]
+                                           self._pairer.unpaired, self._paused)]
         self._diagnostics_pub.publish(array)
 
-    # --- reset ------------------------------------------------------------------------------------------
+    # --- reset, pause, resume -----------------------------------------------------------------------------
     def _reset_outputs(self) -> None:
-        self._pose_covariance = np.zeros((6, 6))
         self._path: deque[PoseStamped] = deque()
         self._previous_tracks: tuple[np.ndarray, np.ndarray] = (np.zeros(0, np.int32), np.zeros((0, 2)))
         self._last_stamp_s: float | None = None
         self._frame_index = 0
 
-    def _reset_locked(self) -> None:
-        """Forget the trajectory (the next frame is the new origin); the trajectory file starts over."""
+    def _reset_locked(self, T_odom_base: np.ndarray | None = None, covariance: np.ndarray | None = None) -> None:
+        """Start the odometry again at the origin (the trajectory file starts over), or at a given pose."""
         if self._vo is not None:
             self._vo.reset()
+        self._odometry.reset(T_odom_base, covariance)
         self._reset_outputs()
-        if self._trajectory is not None:
+        if self._trajectory is not None and T_odom_base is None:
             self._trajectory.close()
             self._trajectory = TrajectoryWriter(self._trajectory_path)
         self._stats.resets += 1
 
+    def _restart_locked(self) -> None:
+        """Restart the engine but not the odometry, which goes on from its last pose (REP-105: odom is
+        continuous); the unseen motion of the gap, guessed as the last step, goes into the covariance."""
+        if self._vo is not None:
+            self._vo.reset()
+        self._odometry.add_uncertainty(lost_step_covariance(self._last_step_cam, self._config))
+        self._previous_tracks = (np.zeros(0, np.int32), np.zeros((0, 2)))
+        self._stats.restarts += 1
+
+    def _apply_requests_locked(self) -> None:
+        while self._requests:
+            kind, T_odom_base, covariance = self._requests.popleft()
+            if kind == "restart":
+                self._restart_locked()
+            else:
+                self._reset_locked(T_odom_base, covariance)
+
+    def _request(self, kind: str, T_odom_base: np.ndarray | None = None, covariance: np.ndarray | None = None) -> None:
+        self._requests.append((kind, T_odom_base, covariance))
+
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        with self._vo_lock:
-            self._reset_locked()
+        self._request("reset")
         self._pairer.clear()
         response.success, response.message = True, "odometry reset: the next frame is the new origin"
         self.get_logger().info(response.message)
         return response
 
+    def _on_set_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        odom_frame = self.get_parameter("odom_frame").value
+        if msg.header.frame_id not in ("", odom_frame):
+            self.get_logger().warning(f"~/set_pose in frame {msg.header.frame_id!r} ignored: give the pose in "
+                                      f"odom_frame {odom_frame!r}")
+            return
+        T_odom_base = pose_to_matrix(msg.pose.pose)
+        covariance = np.asarray(msg.pose.covariance, float).reshape(6, 6)
+        if not (np.all(np.isfinite(T_odom_base)) and np.all(np.isfinite(covariance))):
+            self.get_logger().warning("~/set_pose with a non-finite pose or covariance ignored: send finite values")
+            return
+        self._request("reset", T_odom_base, covariance)
+        self._pairer.clear()
+        self.get_logger().info(f"odometry set to x={T_odom_base[0, 3]:.3f} y={T_odom_base[1, 3]:.3f} "
+                               f"z={T_odom_base[2, 3]:.3f} in {odom_frame!r} from the next frame")
+
+    def _on_pause(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._paused = True
+        response.success, response.message = True, "paused: frames are skipped until ~/resume"
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_resume(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._paused:
+            self._request("restart")  # the motion while paused is unknown: not one VO step
+            self._pairer.clear()
+        self._paused = False
+        response.success, response.message = True, "resumed: the odometry goes on from its last pose"
+        self.get_logger().info(response.message)
+        return response
+
     def close(self) -> None:
-        """Stop the worker (after its current frame) and close the trajectory file."""
+        """Stop the worker after its current frame (published while ROS still runs), then close the trajectory."""
         with self._wakeup:
             self._stopping = True
             self._wakeup.notify()
-        self._worker.join(timeout=10.0)
+        self._worker.join()
         if self._trajectory is not None:
             self._trajectory.close()
 
@@ -489,12 +560,18 @@ def main(argv: list[str] | None = None) -> int:
         _parse_args(rclpy.utilities.remove_ros_args(["vo_node", *argv])[1:])
     except SystemExit as exc:  # --help, or an unknown argument
         return int(exc.code or 0)
-    rclpy.init(args=["vo_node", *argv])
+    stop = threading.Event()  # SIGINT/SIGTERM: the worker finishes its frame, then the node goes, quietly
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    rclpy.init(args=["vo_node", *argv], signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = VoNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
         pass
     except (YolopointError, ParameterException) as exc:
         integer_for_float = isinstance(exc, InvalidParameterTypeException) and (
