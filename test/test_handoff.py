@@ -3,22 +3,13 @@
 ~/odometry, ~/keypoints, ~/detections and camera_info, frame by frame."""
 
 import json
-import os
-import signal
 import subprocess
-import sys
-import threading
 import time
-from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
+from kitti_replay import LATCHED, NODE, TOOL, TopicCollector, play_and_wait, start_vo_node, stop, synthetic_bag
 from nav_msgs.msg import Odometry
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
@@ -33,14 +24,9 @@ from yolopoint_ros.ros.client import (
     landmarks_from_msg,
 )
 from yolopoint_ros.ros.frames import mount_transform
-from yolopoint_ros.tools.demo import CAMERA_TOPICS, NODE_INPUTS
 
-CONFIG = Path(__file__).resolve().parents[1] / "config"
 FRAMES = 12
-NODE = "/yolopoint_vo"
-RELIABLE = QoSProfile(depth=100)
 MAP_RANGE_M = 20.0
-LATCHED = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def stamp_ns(header) -> int:
@@ -59,73 +45,35 @@ def replay(tmp_path_factory):
     """Every message of one replay, by topic: {topic: [msg, ...]} (the node's outputs, TF and camera_info), and
     under "landmark_map" the summary of a landmark_map process that mapped the replay."""
     folder = tmp_path_factory.mktemp("handoff")
-    world, bag = folder / "kitti", folder / "bag"
-    tool = [sys.executable, "-m"]
-    subprocess.run([*tool, "yolopoint_ros.tools.kitti_synth", str(world), "--frames", str(FRAMES), "--seed", "3",
-                    "--scenario", "urban", "--size", "640x192"], check=True, capture_output=True)
-    subprocess.run([*tool, "yolopoint_ros.tools.kitti_to_bag", str(world / "sequences" / "00"), str(bag)],
-                   check=True, capture_output=True)
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    client = Node("handoff_test_client", context=context)
-    received: dict[str, list] = defaultdict(list)
-    lock = threading.Lock()
-
-    def collect(topic: str, kind, qos=RELIABLE) -> None:
-        def store(msg) -> None:
-            with lock:
-                received[topic].append(msg)
-        client.create_subscription(kind, topic, store, qos)
-
+    _, bag = synthetic_bag(folder, FRAMES, 3)
+    collector = TopicCollector("handoff_test_client")
     for name, kind in (("odometry", Odometry), ("keypoints", PointCloud2), ("landmarks", PointCloud2),
                        ("detections", PointCloud2), ("detections_2d", Detection2DArray)):
-        collect(f"{NODE}/{name}", kind)
-    collect("/tf", TFMessage)
-    collect("/tf_static", TFMessage, LATCHED)
-    collect(f"{NODE}/class_names", String, LATCHED)
-    collect(camera_info_topic(0), CameraInfo)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(client)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-
-    remaps = [a for name, topic in zip(NODE_INPUTS, CAMERA_TOPICS, strict=True) for a in ("-r", f"{name}:={topic}")]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    log = open(folder / "node.log", "w")  # noqa: SIM115 (closed below)
-    node = subprocess.Popen([*tool, "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file", str(CONFIG / "vo.yaml"),
-                             "--params-file", str(CONFIG / "kitti.yaml"), "-p", "yolopoint.backend:=eager", *remaps],
-                            stdout=log, stderr=subprocess.STDOUT, env=env)
-    mapper = subprocess.Popen([*tool, "yolopoint_ros.ros.landmark_map", "--out", str(folder / "map"),
+        collector.collect(f"{NODE}/{name}", kind)
+    collector.collect("/tf", TFMessage)
+    collector.collect("/tf_static", TFMessage, LATCHED)
+    collector.collect(f"{NODE}/class_names", String, LATCHED)
+    collector.collect(camera_info_topic(0), CameraInfo)
+    node = start_vo_node(folder / "node.log")
+    mapper = subprocess.Popen([*TOOL, "yolopoint_ros.ros.landmark_map", "--out", str(folder / "map"),
                                "--idle-timeout", "5", "--max-range", str(MAP_RANGE_M)], stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True, env=env)
+                              stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and client.count_subscribers(f"{NODE}/landmarks") < 2:  # ours + the map
-            time.sleep(0.1)
-        # Waits until vo_node subscribes, then plays at half speed so a 2-core CPU processes every frame.
-        subprocess.run([*tool, "yolopoint_ros.ros.bag_player", str(bag), "--rate", "0.5", "--topics", *CAMERA_TOPICS,
-                        "--wait-for-subscribers"], check=True, timeout=180, env=env)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and len(received[f"{NODE}/odometry"]) < FRAMES:
-            time.sleep(0.2)
-        time.sleep(0.5)  # the last frame's other topics
+        while time.monotonic() < deadline and collector.node.count_subscribers(f"{NODE}/landmarks") < 2:
+            time.sleep(0.1)  # ours and the map's
+        play_and_wait(bag, collector, FRAMES)
         mapper_output = mapper.communicate(timeout=60)[0]  # it stops 5 s after the last cloud
     finally:
         mapper.kill()
-        node.send_signal(signal.SIGINT)
-        code = node.wait(timeout=30)
-        log.close()
-        executor.shutdown()
-        client.destroy_node()
-        rclpy.shutdown(context=context)
-        spinner.join(timeout=5)
+        code = stop(node)
+        collector.close()
     assert code == 0, (folder / "node.log").read_text()[-3000:]
     assert mapper.returncode == 0, mapper_output
-    with lock:
-        assert len(received[f"{NODE}/odometry"]) == FRAMES, (folder / "node.log").read_text()[-3000:]
-        return {**received, "landmark_map": json.loads((folder / "map" / "landmark_map.json").read_text()),
-                "map_folder": folder / "map"}
+    received = collector.messages()
+    assert len(received[f"{NODE}/odometry"]) == FRAMES, (folder / "node.log").read_text()[-3000:]
+    return {**received, "landmark_map": json.loads((folder / "map" / "landmark_map.json").read_text()),
+            "map_folder": folder / "map"}
 
 
 def by_stamp(messages: list) -> dict[int, object]:

@@ -106,6 +106,11 @@ class TransformTree:
                 edge = self._edges[child] = _Edge(parent, static)
             edge.insert(int(stamp_ns), translation, q / norm, self.cache_ns)
 
+    def knows(self, frame: str) -> bool:
+        """Whether some transform has named `frame` (as child or parent)."""
+        with self._lock:
+            return frame in self._edges or any(edge.parent == frame for edge in self._edges.values())
+
     def lookup(self, target_frame: str, source_frame: str, stamp_ns: int) -> np.ndarray:
         """4×4 T_target_source at stamp_ns: maps points in source_frame to target_frame.
 

@@ -33,7 +33,7 @@ from vision_msgs.msg import Detection2DArray
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.data.poses import TrajectoryWriter
-from yolopoint_ros.errors import ConfigError, InputError, YolopointError
+from yolopoint_ros.errors import ConfigError, InputError, TransformError, YolopointError
 from yolopoint_ros.geometry import rotation_vector
 from yolopoint_ros.ros.client import (
     Detections,
@@ -70,6 +70,7 @@ from yolopoint_ros.ros.parameters import (
     yolopoint_settings_from,
 )
 from yolopoint_ros.ros.stereo_sync import StereoPairer
+from yolopoint_ros.ros.tf_buffer import TfBuffer
 from yolopoint_ros.vo.motion import lost_step_covariance
 from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
@@ -78,7 +79,9 @@ NODE_NAME = "yolopoint_vo"
 _THROTTLE_S = 5.0  # each kind of rejected frame is logged at most once per interval
 # A stamp this far behind the last one is a bag loop or a restarted driver (reset); less is an out-of-order frame.
 _LOOP_JUMP_S = 1.0
-_UNKNOWN_TWIST_VARIANCE = 1.0e6  # finite (filters reject inf) but large enough to mean "unknown"
+_UNKNOWN_TWIST_VARIANCE = 1.0e6
+# How long the node waits at start for another node's TF naming base_frame (the mounting), before subscribing.
+MOUNT_WAIT_S = 1.0  # finite (filters reject inf) but large enough to mean "unknown"
 
 
 @dataclass(frozen=True)
@@ -113,9 +116,13 @@ class VoNode(Node):
             _descriptor(spec)).value for spec in ALL_PARAMS}
         self._config = vo_config_from(values)
         self._stereo = self._config.mode == "stereo"
-        self._T_base_cam = mount_transform(values["camera_mount_xyz"], values["camera_mount_rpy"])
-        self._odometry = BaseOdometry(self._T_base_cam, values["planar"])
-        self._static_edge: tuple[str, str] | None = None  # (base, camera) frames last sent on /tf_static
+        self._mount_parameters = mount_transform(values["camera_mount_xyz"], values["camera_mount_rpy"])
+        self._odometry = BaseOdometry(self._mount_parameters, values["planar"])
+        # (base, camera) frames whose mounting is decided, and whether the node publishes it on /tf_static
+        self._mount: tuple[str, str, bool] | None = None
+        self._static_sent: tuple[str, str] | None = None
+        self._tf = TfBuffer(self)  # DDS discovers the robot's TF while the frontend loads
+        tf_started = time.monotonic()
 
         from yolopoint_ros.features.factory import make_frontend  # the frontend may pull in torch
         try:
@@ -157,6 +164,7 @@ class VoNode(Node):
         self._wakeup = threading.Condition()
         self._stopping = False
 
+        self._wait_for_robot_tf(values["base_frame"], tf_started)
         self._create_publishers()
         self._create_subscriptions(values["input_qos"])
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -373,12 +381,14 @@ class VoNode(Node):
 
     # --- output -----------------------------------------------------------------------------------------
     def _publish(self, msg: Image, image: np.ndarray, result: FrameResult, stamp_s: float) -> None:
+        header = copy_header(msg.header)
+        self._decide_mount(self.get_parameter("base_frame").value, header)
         T_step, step_covariance = self._odometry.step(result.T_prev_cam, result.covariance)
         self._last_step_cam = result.T_prev_cam
         # The pose is on disk before any message announces the frame.
         if self._trajectory is not None:
-            self._trajectory.write(camera_pose(self._odometry.T_odom_base, self._T_base_cam), result.stamp_s)
-        header = copy_header(msg.header)
+            self._trajectory.write(camera_pose(self._odometry.T_odom_base, self._odometry.T_base_cam),
+                                   result.stamp_s)
         self._keypoints_pub.publish(keypoints_to_msg(Keypoints.from_features(result.features, result.track_ids),
                                                      header))
         detections = Detections.from_boxes(result.boxes, result.dynamic_box_mask)
@@ -424,20 +434,43 @@ class VoNode(Node):
             self._path.popleft()
         self._path_pub.publish(Path(header=odometry.header, poses=list(self._path)))
 
-    def _publish_tf(self, header: Header, odom_frame: str, base_frame: str, T_odom_base: np.ndarray) -> None:
-        """odom -> base on /tf at the image's stamp; base -> camera on /tf_static whenever its frames change."""
+    def _wait_for_robot_tf(self, base_frame: str, since: float) -> None:
+        """Before any image is subscribed: up to MOUNT_WAIT_S for TF that names base_frame (a robot's
+        robot_state_publisher), so the first frame can take the camera mounting from it."""
+        while not self._tf.knows(base_frame) and time.monotonic() - since < MOUNT_WAIT_S:
+            rclpy.spin_once(self, timeout_sec=0.05)
+
+    def _decide_mount(self, base_frame: str, header: Header) -> None:
+        """The mounting base -> camera for these frames: from TF when another node publishes it (e.g.
+        robot_state_publisher), else the camera_mount_* parameters, which the node then publishes on /tf_static."""
         camera_frame = header.frame_id
-        if (base_frame, camera_frame) != self._static_edge:
-            if camera_frame in ("", base_frame):
-                self.get_logger().warning(
-                    f"the image's frame_id {camera_frame!r} cannot be the camera frame under base_frame "
-                    f"{base_frame!r}: give the camera driver a frame_id of its own (e.g. camera_optical_frame); "
-                    "/tf_static is not published", once=True)
-            else:
-                self._tf_static_pub.publish(TFMessage(transforms=[TransformStamped(
-                    header=copy_header(header, base_frame), child_frame_id=camera_frame,
-                    transform=transform_from_matrix(self._T_base_cam))]))
-                self._static_edge = (base_frame, camera_frame)
+        if self._mount is not None and self._mount[:2] == (base_frame, camera_frame):
+            return
+        if camera_frame in ("", base_frame):
+            self.get_logger().warning(
+                f"the image's frame_id {camera_frame!r} cannot be the camera frame under base_frame "
+                f"{base_frame!r}: give the camera driver a frame_id of its own (e.g. camera_optical_frame); the "
+                "camera_mount_* parameters are used and /tf_static is not published", once=True)
+            self._odometry.T_base_cam, self._mount = self._mount_parameters, (base_frame, camera_frame, False)
+            return
+        try:
+            T_base_cam = self._tf.lookup(base_frame, camera_frame, header.stamp.sec * 1_000_000_000
+                                         + header.stamp.nanosec)
+            source = "TF"
+        except TransformError:
+            T_base_cam, source = self._mount_parameters, "the camera_mount_* parameters"
+        self._odometry.T_base_cam, self._mount = T_base_cam, (base_frame, camera_frame, source != "TF")
+        xyz, rpy = T_base_cam[:3, 3], rotation_vector(T_base_cam[:3, :3])
+        self.get_logger().info(f"camera mounting {base_frame} -> {camera_frame} from {source}: "
+                               f"xyz {np.round(xyz, 4).tolist()} m, rotation vector {np.round(rpy, 4).tolist()} rad")
+
+    def _publish_tf(self, header: Header, odom_frame: str, base_frame: str, T_odom_base: np.ndarray) -> None:
+        """odom -> base on /tf at the image's stamp; base -> camera on /tf_static when the mounting is ours."""
+        if self._mount is not None and self._mount[2] and self._static_sent != self._mount[:2]:
+            self._tf_static_pub.publish(TFMessage(transforms=[TransformStamped(
+                header=copy_header(header, base_frame), child_frame_id=header.frame_id,
+                transform=transform_from_matrix(self._odometry.T_base_cam))]))
+            self._static_sent = self._mount[:2]
         self._tf_pub.publish(TFMessage(transforms=[TransformStamped(
             header=copy_header(header, odom_frame), child_frame_id=base_frame,
             transform=transform_from_matrix(T_odom_base))]))
