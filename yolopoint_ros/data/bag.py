@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 from collections import Counter
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
-from rosbags.interfaces import Connection, QosDurability
+from rosbags.interfaces import Connection, Qos, QosDurability
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -161,16 +161,33 @@ class BagWriter:
         self._connections: dict[str, Connection] = {}
         self.counts: Counter[str] = Counter()
 
+    def add_topic(self, topic: str, msgtype: str, offered_qos_profiles: Sequence[Qos] = ()) -> None:
+        """Register `topic` before its first message, with the QoS its publishers offered: they go into the
+        metadata, so a replay of a latched topic (e.g. /tf_static) is latched again."""
+        if topic in self._connections:
+            raise BagError(f"{self.path}: topic {topic} is already in the bag; register each topic once")
+        if msgtype not in TYPESTORE.types:
+            raise BagError(
+                f"message type {msgtype!r} is not in the bag typestore (rosbags, ROS 2 Jazzy), "
+                "so its definition cannot be stored: register it there (rosbags' typestore.register)"
+            )
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=offered_qos_profiles
+        )
+
     def write(self, topic: str, timestamp_ns: int, msg: object) -> None:
         """Serialize `msg` (a TYPESTORE message) to CDR and append it to `topic` at `timestamp_ns`."""
         msgtype = msg.__msgtype__  # type: ignore[attr-defined]
-        connection = self._connections.get(topic)
-        if connection is None:
-            connection = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
-            self._connections[topic] = connection
-        elif connection.msgtype != msgtype:
+        self.write_cdr(topic, msgtype, timestamp_ns, TYPESTORE.serialize_cdr(msg, msgtype))
+
+    def write_cdr(self, topic: str, msgtype: str, timestamp_ns: int, data: bytes) -> None:
+        """Append CDR bytes of a `msgtype` message to `topic` at `timestamp_ns`, as they are."""
+        if topic not in self._connections:
+            self.add_topic(topic, msgtype)
+        connection = self._connections[topic]
+        if connection.msgtype != msgtype:
             raise BagError(f"{self.path}: topic {topic} holds {connection.msgtype}, cannot add a {msgtype}")
-        self._writer.write(connection, int(timestamp_ns), TYPESTORE.serialize_cdr(msg, msgtype))
+        self._writer.write(connection, int(timestamp_ns), data)
         self.counts[topic] += 1
 
     def __enter__(self) -> BagWriter:
