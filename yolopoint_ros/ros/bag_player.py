@@ -4,8 +4,6 @@ as they are, plus /clock; topic selection, remapping, start offset, loop and wai
 from __future__ import annotations
 
 import argparse
-import importlib
-import signal
 import sys
 import threading
 import time
@@ -17,11 +15,11 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from yolopoint_ros.data.bag import BagReader
 from yolopoint_ros.errors import BagError, ConfigError
+from yolopoint_ros.ros.bag_tools import message_class, split_ros_args, start_node, stop_on_signals
 
 PUBLISH_DEPTH = 100  # keep-last history: a slow reliable subscriber may lag this many messages per topic
 # A publisher sees a subscriber before that subscriber has matched the publisher; what is sent in between
@@ -58,17 +56,6 @@ class PlaybackOptions:
             raise ConfigError(f"--wait-for-subscribers {self.wait_for_subscribers}: must be >= 0")
         if not self.clock_hz > 0:
             raise ConfigError(f"--clock-hz {self.clock_hz}: must be positive")
-
-
-def message_class(msgtype: str) -> type:
-    """The installed Python message class of 'pkg/msg/Name'; BagError when its package is not installed."""
-    package, _, name = msgtype.rpartition("/")
-    try:
-        return getattr(importlib.import_module(package.replace("/", ".")), name)
-    except (ImportError, AttributeError, ValueError) as exc:
-        raise BagError(
-            f"message type {msgtype!r} is not installed ({exc}): source the ROS workspace that defines it"
-        ) from exc
 
 
 def parse_remap(text: str) -> tuple[str, str]:
@@ -198,28 +185,6 @@ class BagPlayer:
         return "\n".join(lines)
 
 
-def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
-    """(our arguments, the `--ros-args ... [--]` sections for rclpy.init).
-
-    Done here rather than with rclpy's remove_ros_args, which would also swallow our --remap FROM:=TO
-    values as old-style ROS remapping rules.
-    """
-    own: list[str] = []
-    ros: list[str] = []
-    in_ros = False
-    for token in argv:
-        if token == "--ros-args":
-            in_ros = True
-            ros.append(token)
-        elif in_ros and token == "--":
-            in_ros = False
-        elif in_ros:
-            ros.append(token)
-        else:
-            own.append(token)
-    return own, ros
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bag_player",
@@ -268,15 +233,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"bag_player: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
-        rclpy.init(args=["bag_player", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as exc:  # rcl's RCLError: a malformed --ros-args section
-        print(f"bag_player: cannot use the ROS arguments {' '.join(ros_args)!r}: {exc}", file=sys.stderr)
+        node = start_node("bag_player", ros_args)
+    except ConfigError as exc:
+        print(f"bag_player: {exc}", file=sys.stderr)
         return 2
-    node = rclpy.create_node("bag_player")
     status = 0
     try:
         with BagReader(args.bag) as reader:

@@ -1,0 +1,65 @@
+"""What bag_player and bag_recorder share: message classes by type name, the `--ros-args` split, a stop event
+set by SIGINT or SIGTERM, and rclpy start-up."""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import threading
+
+import rclpy
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from yolopoint_ros.errors import BagError, ConfigError
+
+
+def message_class(msgtype: str) -> type:
+    """The installed Python message class of 'pkg/msg/Name'; BagError when its package is not installed."""
+    package, _, name = msgtype.rpartition("/")
+    try:
+        return getattr(importlib.import_module(package.replace("/", ".")), name)
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise BagError(
+            f"message type {msgtype!r} is not installed ({exc}): source the ROS workspace that defines it"
+        ) from exc
+
+
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(our arguments, the `--ros-args ... [--]` sections for rclpy.init).
+
+    Done here rather than with rclpy's remove_ros_args, which would also swallow bag_player's --remap FROM:=TO
+    values as old-style ROS remapping rules.
+    """
+    own: list[str] = []
+    ros: list[str] = []
+    in_ros = False
+    for token in argv:
+        if token == "--ros-args":
+            in_ros = True
+            ros.append(token)
+        elif in_ros and token == "--":
+            in_ros = False
+        elif in_ros:
+            ros.append(token)
+        else:
+            own.append(token)
+    return own, ros
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT (Ctrl-C) or SIGTERM, so a tool can finish its work and exit cleanly."""
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    return stop
+
+
+def start_node(name: str, ros_args: list[str]) -> Node:
+    """rclpy.init with the `--ros-args` sections (rclpy leaves the signals to us), then a node `name`;
+    ConfigError for a malformed ROS argument."""
+    try:
+        rclpy.init(args=[name, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rcl's RCLError: a malformed --ros-args section
+        raise ConfigError(f"cannot use the ROS arguments {' '.join(ros_args)!r}: {exc}") from exc
+    return rclpy.create_node(name)
