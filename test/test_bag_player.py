@@ -146,16 +146,17 @@ def test_topics_selection_remap_ros_args_and_start_offset(kitti_bag: Path) -> No
 def test_unknown_message_type_is_named_and_other_topics_still_play(tmp_path: Path) -> None:
     bag = tmp_path / "foreign"
     String = TYPESTORE.types["std_msgs/msg/String"]
-    TFMessage = TYPESTORE.types["tf2_msgs/msg/TFMessage"]
+    # in the bag typestore, but not among the Python message packages (the pip wheels lack rosbag2_interfaces)
+    SplitEvent = TYPESTORE.types["rosbag2_interfaces/msg/WriteSplitEvent"]
     with BagWriter(bag, storage="sqlite3") as writer:
         for i in range(3):
             writer.write("/chatter", i * 10_000_000, String(data=f"hello {i}"))
-            writer.write("/tf", i * 10_000_000, TFMessage(transforms=[]))
+            writer.write("/split", i * 10_000_000, SplitEvent(closed_file="a", opened_file="b", node_name="c"))
     recorder = Recorder({"/chatter": "std_msgs/msg/String"})
     try:
         rc, out, err = run_player([str(bag), "--wait-for-subscribers"], recorder)
         assert rc == 0, err
-        assert "/tf" in err and "tf2_msgs/msg/TFMessage" in err
+        assert "/split" in err and "rosbag2_interfaces/msg/WriteSplitEvent" in err
         assert printed_counts(out) == {"/chatter": 3}
         assert recorder.count("/chatter") == 3
     finally:
