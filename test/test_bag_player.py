@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -212,3 +213,31 @@ def test_truncated_bag_plays_what_is_readable_then_fails_naming_it(tmp_path: Pat
     assert proc.returncode == 1
     assert str(bag) in proc.stderr and "truncated" in proc.stderr
     assert 0 < printed_counts(proc.stdout)["/camera/image_raw"] < len(written)
+
+
+def test_wait_for_subscribers_names_the_topics_lacking_them_and_gives_up_after_wait_timeout(kitti_bag: Path) -> None:
+    left = image_topic(0)
+    recorder = Recorder({left: "sensor_msgs/msg/Image"})  # nobody listens to the ground truth
+    args = [*PLAYER, str(kitti_bag), "--topics", left, GROUND_TRUTH_TOPIC, "--wait-for-subscribers"]
+    try:
+        started = time.monotonic()
+        proc = subprocess.run([*args, "--wait-timeout", "2"], capture_output=True, text=True, timeout=30)
+        assert proc.returncode == 2, proc.stderr
+        assert time.monotonic() - started < 15
+        assert f"still no subscribers for {GROUND_TRUTH_TOPIC} (0 of 1 subscribers) after 2 s" in proc.stderr
+        assert f"--topics {left}" in proc.stderr  # the fix: replay only what is listened to
+        assert recorder.count(left) == 0
+
+        waiting = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            said_something, _, _ = select.select([waiting.stderr], [], [], 10.0)
+            assert said_something, "bag_player waited silently"
+            line = waiting.stderr.readline()
+            assert line == f"bag_player: waiting for subscribers: {GROUND_TRUTH_TOPIC} (0 of 1 subscribers)\n"
+            waiting.send_signal(signal.SIGINT)
+            waiting.communicate(timeout=20)
+            assert waiting.returncode == 0
+        finally:
+            waiting.kill()
+    finally:
+        recorder.close()

@@ -30,6 +30,7 @@ MATCH_SETTLE_S = 0.5
 # UDP fragments needs a few more rounds.
 ACK_TIMEOUT_S = 10.0
 PROGRESS_PERIOD_S = 0.5
+WAIT_REPORT_PERIOD_S = 2.0  # while waiting for subscribers, how often to say which topics still lack them
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class PlaybackOptions:
     topics: tuple[str, ...] | None = None
     remaps: dict[str, str] = field(default_factory=dict)
     wait_for_subscribers: int = 0
+    wait_timeout_s: float | None = None
     clock: bool = True
     clock_hz: float = 40.0
 
@@ -54,6 +56,13 @@ class PlaybackOptions:
             )
         if self.wait_for_subscribers < 0:
             raise ConfigError(f"--wait-for-subscribers {self.wait_for_subscribers}: must be >= 0")
+        if self.wait_timeout_s is not None:
+            if not self.wait_timeout_s > 0:
+                raise ConfigError(f"--wait-timeout {self.wait_timeout_s}: must be a positive number of seconds")
+            if not self.wait_for_subscribers:
+                raise ConfigError(
+                    f"--wait-timeout {self.wait_timeout_s}: only applies while waiting; add --wait-for-subscribers"
+                )
         if not self.clock_hz > 0:
             raise ConfigError(f"--clock-hz {self.clock_hz}: must be positive")
 
@@ -111,11 +120,33 @@ class BagPlayer:
         self._progress_at = 0.0
 
     def wait_for_subscribers(self) -> bool:
-        """Block until every replayed topic has the requested number of subscribers; False when stopped."""
-        wanted = self.options.wait_for_subscribers
+        """Block until every replayed topic has the requested number of subscribers; False when stopped.
+
+        Says on stderr every WAIT_REPORT_PERIOD_S which topics still lack subscribers; ConfigError naming them
+        once wait_timeout_s has passed.
+        """
+        wanted, timeout = self.options.wait_for_subscribers, self.options.wait_timeout_s
+        started = time.monotonic()
+        report_at = started + WAIT_REPORT_PERIOD_S
         while not self.stop.is_set():
-            if all(p.get_subscription_count() >= wanted for p in self.publishers.values()):
+            counts = {topic: p.get_subscription_count() for topic, p in self.publishers.items()}
+            lacking = {topic: n for topic, n in counts.items() if n < wanted}
+            if not lacking:
                 return not self.stop.wait(MATCH_SETTLE_S)
+            described = ", ".join(
+                f"{self.options.remaps.get(topic, topic)} ({n} of {wanted} subscribers)"
+                for topic, n in lacking.items()
+            )
+            now = time.monotonic()
+            if timeout is not None and now - started >= timeout:
+                ready = " ".join(topic for topic in counts if topic not in lacking)
+                raise ConfigError(
+                    f"--wait-timeout {timeout:g}: still no subscribers for {described} after {timeout:g} s; "
+                    f"start their subscribers, or leave those topics out with --topics {ready or '...'}"
+                )
+            if now >= report_at:
+                print(f"bag_player: waiting for subscribers: {described}", file=sys.stderr, flush=True)
+                report_at = now + WAIT_REPORT_PERIOD_S
             self.stop.wait(0.05)
         return False
 
@@ -207,7 +238,15 @@ def build_parser() -> argparse.ArgumentParser:
         const=1,
         default=0,
         metavar="N",
-        help="before playing, wait until every replayed topic has N subscribers (N defaults to 1)",
+        help="before playing, wait until every replayed topic has N subscribers (N defaults to 1); says every "
+        f"{WAIT_REPORT_PERIOD_S:g} s on stderr which topics still lack them",
+    )
+    parser.add_argument(
+        "--wait-timeout",
+        type=float,
+        metavar="S",
+        help="with --wait-for-subscribers: give up after S seconds, naming the topics still lacking subscribers, "
+        "exit code 2 (default: wait until interrupted)",
     )
     parser.add_argument(
         "--clock", action=argparse.BooleanOptionalAction, default=True, help="publish /clock (default: on)"
@@ -227,6 +266,7 @@ def main(argv: list[str] | None = None) -> int:
             topics=tuple(args.topics) if args.topics else None,
             remaps=dict(parse_remap(r) for r in args.remap),
             wait_for_subscribers=args.wait_for_subscribers,
+            wait_timeout_s=args.wait_timeout,
             clock=args.clock,
             clock_hz=args.clock_hz,
         )
