@@ -10,6 +10,7 @@ PACKAGE = "yolopoint_ros"
 CONSOLE_SCRIPTS = [
     "vo_node = yolopoint_ros.ros.vo_node:main",
     "bag_player = yolopoint_ros.ros.bag_player:main",
+    "bag_recorder = yolopoint_ros.ros.bag_recorder:main",
     "landmark_map = yolopoint_ros.ros.landmark_map:main",
     "kitti_to_bag = yolopoint_ros.tools.kitti_to_bag:main",
     "kitti_synth = yolopoint_ros.tools.kitti_synth:main",
