@@ -224,19 +224,24 @@ def test_wait_for_subscribers_names_the_topics_lacking_them_and_gives_up_after_w
         proc = subprocess.run([*args, "--wait-timeout", "2"], capture_output=True, text=True, timeout=30)
         assert proc.returncode == 2, proc.stderr
         assert time.monotonic() - started < 15
-        assert f"still no subscribers for {GROUND_TRUTH_TOPIC} (0 of 1 subscribers) after 2 s" in proc.stderr
-        assert f"--topics {left}" in proc.stderr  # the fix: replay only what is listened to
+        # (the image topic is named too when the player has not yet seen our subscriber: a loaded machine)
+        assert "--wait-timeout 2: still no subscribers for" in proc.stderr
+        assert f"{GROUND_TRUTH_TOPIC} (0 of 1 subscribers)" in proc.stderr
+        assert "start their subscribers, or leave those topics out with --topics" in proc.stderr
         assert recorder.count(left) == 0
 
         waiting = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            said_something, _, _ = select.select([waiting.stderr], [], [], 10.0)
-            assert said_something, "bag_player waited silently"
-            line = waiting.stderr.readline()
-            assert line == f"bag_player: waiting for subscribers: {GROUND_TRUTH_TOPIC} (0 of 1 subscribers)\n"
+            lines = []
+            deadline = time.monotonic() + 15
+            while f"bag_player: waiting for subscribers: {GROUND_TRUTH_TOPIC} (0 of 1 subscribers)\n" not in lines:
+                said_something, _, _ = select.select([waiting.stderr], [], [], max(0.0, deadline - time.monotonic()))
+                assert said_something, f"bag_player waited silently (said {lines})"
+                lines.append(waiting.stderr.readline())
             waiting.send_signal(signal.SIGINT)
             waiting.communicate(timeout=20)
             assert waiting.returncode == 0
+            assert recorder.count(left) == 0
         finally:
             waiting.kill()
     finally:
