@@ -16,6 +16,7 @@ import pytest
 import rclpy
 from mcap.reader import make_reader
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from test_bag import write_tiny_kitti
 from test_bag_player import PLAYER, printed_counts, same_cdr
@@ -47,7 +48,7 @@ class Publisher:
 
     def wait_for_subscriber(self) -> None:
         wait_until(lambda: self.publisher.get_subscription_count() > 0, "bag_recorder to subscribe")
-        time.sleep(0.5)  # the subscriber has matched us some time after we saw it
+        time.sleep(1.0)  # the subscriber has matched us some time after we saw it
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -70,8 +71,10 @@ class Stream(threading.Thread):
             self.sent += 1
 
     def stop(self) -> None:
+        """Stop publishing once every subscriber has acknowledged what was sent."""
         self.halt.set()
         self.join(timeout=5)
+        assert self.publisher.publisher.wait_for_all_acked(Duration(seconds=10))
 
 
 def record(out: Path, topics: list[str], *extra: str) -> subprocess.Popen:
@@ -173,7 +176,6 @@ def test_sigterm_completes_the_bag_and_sigkill_leaves_nothing_at_out(tmp_path: P
         stream = Stream(chatter, lambda i: String(data=f"hello {i}"))
         time.sleep(1.0)
         stream.stop()
-        time.sleep(0.5)
         rc, stdout, stderr = finish(recorder, signal.SIGTERM)
         assert rc == 0, stderr
         assert printed_counts(stdout) == {"/chatter": stream.sent} and stream.sent > 10
@@ -187,9 +189,9 @@ def test_sigterm_completes_the_bag_and_sigkill_leaves_nothing_at_out(tmp_path: P
         chatter.wait_for_subscriber()
         stream = Stream(chatter, lambda i: String(data=f"again {i}"))
         time.sleep(0.5)
+        stream.stop()
         recorder.kill()
         recorder.wait(timeout=10)
-        stream.stop()
         assert not killed.exists()
         (partial,) = tmp_path.glob(".killed.*.partial")  # the killed recorder's bag, out of the way
 
@@ -197,7 +199,8 @@ def test_sigterm_completes_the_bag_and_sigkill_leaves_nothing_at_out(tmp_path: P
                                capture_output=True, text=True, timeout=30)  # fmt: skip
         assert rerun.returncode == 0, rerun.stderr
         assert not partial.exists() and not list(tmp_path.glob(".killed.*.partial"))
-        assert read_back(killed) == {"/chatter": []}
+        with BagReader(killed) as reader:  # a complete bag (whether it saw /chatter within 1 s or not)
+            assert reader.message_count == 0
     finally:
         chatter.close()
 
@@ -244,7 +247,6 @@ def test_tf_stream_is_recorded_and_reads_back(tmp_path: Path) -> None:
         stream = Stream(tf, transforms)
         time.sleep(1.0)
         stream.stop()
-        time.sleep(0.5)
         rc, stdout, stderr = finish(recorder)
         assert rc == 0, stderr
     finally:
@@ -257,7 +259,7 @@ def test_tf_stream_is_recorded_and_reads_back(tmp_path: Path) -> None:
     assert mcap_counts(out) == {"/tf": stream.sent}
 
 
-def test_unrecordable_type_and_bad_arguments_are_refused_naming_them(tmp_path: Path) -> None:
+def test_unrecordable_type_is_refused_naming_it_and_nothing_is_written(tmp_path: Path) -> None:
     goals = Publisher("/goals", "nav_msgs/msg/Goals", QoSProfile(depth=10))  # rclpy knows it, rosbags does not
     try:
         out = tmp_path / "goals"

@@ -32,6 +32,7 @@ from yolopoint_ros.ros.bag_tools import message_class, split_ros_args, start_nod
 RECORD_DEPTH = 100  # keep-last history per topic: how far the bag writing may lag behind a burst
 GRAPH_POLL_PERIOD_S = 0.2  # how often the graph is checked for the topics not yet subscribed
 WAIT_REPORT_PERIOD_S = 5.0  # how often to say which topics have not been published yet
+DRAIN_S = 1.0  # at the stop, at most this long to write what had already arrived
 
 
 def _qos_time(duration: Duration) -> QosTime:
@@ -121,7 +122,7 @@ class BagRecorder:
         self.writer.write_cdr(topic, msgtype, self.node.get_clock().now().nanoseconds, data)
 
     def record(self, stop: threading.Event, duration_s: float | None) -> None:
-        """Spin until `stop` is set or `duration_s` has passed."""
+        """Spin until `stop` is set or `duration_s` has passed, then write what had arrived by then."""
         executor = SingleThreadedExecutor(context=self.node.context)
         executor.add_node(self.node)
         started = time.monotonic()
@@ -135,6 +136,11 @@ class BagRecorder:
                 print(f"bag_recorder: waiting for {', '.join(self.waiting)} to be published", file=sys.stderr)
                 report_at = now
             executor.spin_once(timeout_sec=0.05)
+        drain_until = time.monotonic() + DRAIN_S
+        written = -1
+        while written != self.writer.counts.total() and time.monotonic() < drain_until:
+            written = self.writer.counts.total()
+            executor.spin_once(timeout_sec=0)
         executor.remove_node(self.node)
 
     def report(self, out: Path) -> str:
