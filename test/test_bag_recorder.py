@@ -226,11 +226,13 @@ def test_latched_message_sent_before_recording_is_recorded_and_stored_as_transie
     assert deserialize(data, "std_msgs/msg/String").data == '["car", "person"]'
 
 
-def test_tf_stream_is_recorded_and_reads_back(tmp_path: Path) -> None:
-    pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is not built into this environment (make install)")
+def test_tf_and_detections_2d_streams_are_recorded_and_read_back(tmp_path: Path) -> None:
+    """The types built into the venv (tf2_msgs, vision_msgs) record and read back like the common ones."""
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     tf = Publisher("/tf", "tf2_msgs/msg/TFMessage", qos)
+    boxes = Publisher("/yolopoint_vo/detections_2d", "vision_msgs/msg/Detection2DArray", qos)
     TransformStamped = message_class("geometry_msgs/msg/TransformStamped")
+    Detection2D = message_class("vision_msgs/msg/Detection2D")
 
     def transforms(i: int) -> object:
         t = TransformStamped()
@@ -240,23 +242,37 @@ def test_tf_stream_is_recorded_and_reads_back(tmp_path: Path) -> None:
         t.transform.rotation.w = 1.0
         return tf.msg_class(transforms=[t])
 
+    def detections(i: int) -> object:
+        box = Detection2D(id=f"car {i}")
+        box.bbox.size_x = float(i)
+        return boxes.msg_class(detections=[box])
+
     try:
         out = tmp_path / "tf"
-        recorder = record(out, ["/tf"])
+        recorder = record(out, ["/tf", "/yolopoint_vo/detections_2d"])
         tf.wait_for_subscriber()
-        stream = Stream(tf, transforms)
+        boxes.wait_for_subscriber()
+        streams = [Stream(tf, transforms), Stream(boxes, detections, hz=20.0)]
         time.sleep(1.0)
-        stream.stop()
+        for stream in streams:
+            stream.stop()
         rc, stdout, stderr = finish(recorder)
         assert rc == 0, stderr
     finally:
         tf.close()
-    messages = [deserialize(data, "tf2_msgs/msg/TFMessage") for data in read_back(out)["/tf"]]
-    assert len(messages) == stream.sent > 10
-    assert [(m.transforms[0].child_frame_id, m.transforms[0].transform.translation.x) for m in messages] == [
-        ("base_link", 0.5 * i) for i in range(stream.sent)
+        boxes.close()
+    sent = {"/tf": streams[0].sent, "/yolopoint_vo/detections_2d": streams[1].sent}
+    assert printed_counts(stdout) == sent and min(sent.values()) > 5
+    assert mcap_counts(out) == sent
+    recorded = read_back(out)
+    tfs = [deserialize(data, "tf2_msgs/msg/TFMessage").transforms[0] for data in recorded["/tf"]]
+    assert [(t.child_frame_id, t.transform.translation.x) for t in tfs] == [
+        ("base_link", 0.5 * i) for i in range(sent["/tf"])
     ]
-    assert mcap_counts(out) == {"/tf": stream.sent}
+    arrays = [deserialize(d, "vision_msgs/msg/Detection2DArray") for d in recorded["/yolopoint_vo/detections_2d"]]
+    assert [(a.detections[0].id, a.detections[0].bbox.size_x) for a in arrays] == [
+        (f"car {i}", float(i)) for i in range(sent["/yolopoint_vo/detections_2d"])
+    ]
 
 
 def test_unrecordable_type_is_refused_naming_it_and_nothing_is_written(tmp_path: Path) -> None:
