@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -21,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 from test_bag import FRAMES, write_image_bag, write_tiny_kitti
 
 from yolopoint_ros.data.bag import GROUND_TRUTH_TOPIC, TYPESTORE, BagReader, BagWriter, image_topic
-from yolopoint_ros.ros.bag_player import message_class
+from yolopoint_ros.ros.bag_tools import message_class
 from yolopoint_ros.tools import kitti_to_bag
 
 PLAYER = [sys.executable, "-m", "yolopoint_ros.ros.bag_player"]
@@ -146,16 +147,17 @@ def test_topics_selection_remap_ros_args_and_start_offset(kitti_bag: Path) -> No
 def test_unknown_message_type_is_named_and_other_topics_still_play(tmp_path: Path) -> None:
     bag = tmp_path / "foreign"
     String = TYPESTORE.types["std_msgs/msg/String"]
-    TFMessage = TYPESTORE.types["tf2_msgs/msg/TFMessage"]
+    # in the bag typestore, but not among the Python message packages (the pip wheels lack rosbag2_interfaces)
+    SplitEvent = TYPESTORE.types["rosbag2_interfaces/msg/WriteSplitEvent"]
     with BagWriter(bag, storage="sqlite3") as writer:
         for i in range(3):
             writer.write("/chatter", i * 10_000_000, String(data=f"hello {i}"))
-            writer.write("/tf", i * 10_000_000, TFMessage(transforms=[]))
+            writer.write("/split", i * 10_000_000, SplitEvent(closed_file="a", opened_file="b", node_name="c"))
     recorder = Recorder({"/chatter": "std_msgs/msg/String"})
     try:
         rc, out, err = run_player([str(bag), "--wait-for-subscribers"], recorder)
         assert rc == 0, err
-        assert "/tf" in err and "tf2_msgs/msg/TFMessage" in err
+        assert "/split" in err and "rosbag2_interfaces/msg/WriteSplitEvent" in err
         assert printed_counts(out) == {"/chatter": 3}
         assert recorder.count("/chatter") == 3
     finally:
@@ -211,3 +213,36 @@ def test_truncated_bag_plays_what_is_readable_then_fails_naming_it(tmp_path: Pat
     assert proc.returncode == 1
     assert str(bag) in proc.stderr and "truncated" in proc.stderr
     assert 0 < printed_counts(proc.stdout)["/camera/image_raw"] < len(written)
+
+
+def test_wait_for_subscribers_names_the_topics_lacking_them_and_gives_up_after_wait_timeout(kitti_bag: Path) -> None:
+    left = image_topic(0)
+    recorder = Recorder({left: "sensor_msgs/msg/Image"})  # nobody listens to the ground truth
+    args = [*PLAYER, str(kitti_bag), "--topics", left, GROUND_TRUTH_TOPIC, "--wait-for-subscribers"]
+    try:
+        started = time.monotonic()
+        proc = subprocess.run([*args, "--wait-timeout", "2"], capture_output=True, text=True, timeout=30)
+        assert proc.returncode == 2, proc.stderr
+        assert time.monotonic() - started < 15
+        # (the image topic is named too when the player has not yet seen our subscriber: a loaded machine)
+        assert "--wait-timeout 2: still no subscribers for" in proc.stderr
+        assert f"{GROUND_TRUTH_TOPIC} (0 of 1 subscribers)" in proc.stderr
+        assert "start their subscribers, or leave those topics out with --topics" in proc.stderr
+        assert recorder.count(left) == 0
+
+        waiting = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            lines = []
+            deadline = time.monotonic() + 15
+            while f"bag_player: waiting for subscribers: {GROUND_TRUTH_TOPIC} (0 of 1 subscribers)\n" not in lines:
+                said_something, _, _ = select.select([waiting.stderr], [], [], max(0.0, deadline - time.monotonic()))
+                assert said_something, f"bag_player waited silently (said {lines})"
+                lines.append(waiting.stderr.readline())
+            waiting.send_signal(signal.SIGINT)
+            waiting.communicate(timeout=20)
+            assert waiting.returncode == 0
+            assert recorder.count(left) == 0
+        finally:
+            waiting.kill()
+    finally:
+        recorder.close()
