@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 from test_bag import FRAMES, write_image_bag, write_tiny_kitti
 
 from yolopoint_ros.data.bag import GROUND_TRUTH_TOPIC, TYPESTORE, BagReader, BagWriter, image_topic
-from yolopoint_ros.ros.bag_tools import message_class
+from yolopoint_ros.ros.executable import message_class
 from yolopoint_ros.tools import kitti_to_bag
 
 PLAYER = [sys.executable, "-m", "yolopoint_ros.ros.bag_player"]

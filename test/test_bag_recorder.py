@@ -22,7 +22,7 @@ from test_bag import write_tiny_kitti
 from test_bag_player import PLAYER, printed_counts, same_cdr
 
 from yolopoint_ros.data.bag import GROUND_TRUTH_TOPIC, BagReader, deserialize
-from yolopoint_ros.ros.bag_tools import message_class
+from yolopoint_ros.ros.executable import message_class
 from yolopoint_ros.tools import kitti_to_bag
 
 RECORDER = [sys.executable, "-m", "yolopoint_ros.ros.bag_recorder"]

@@ -19,7 +19,7 @@ from rosgraph_msgs.msg import Clock
 
 from yolopoint_ros.data.bag import BagReader
 from yolopoint_ros.errors import BagError, ConfigError
-from yolopoint_ros.ros.bag_tools import message_class, split_ros_args, start_node, stop_on_signals
+from yolopoint_ros.ros.executable import message_class, split_ros_args, start_node, stop_on_signals
 
 PUBLISH_DEPTH = 100  # keep-last history: a slow reliable subscriber may lag this many messages per topic
 # A publisher sees a subscriber before that subscriber has matched the publisher; what is sent in between

@@ -27,7 +27,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.bag import STORAGES, BagWriter
 from yolopoint_ros.errors import BagError, ConfigError
-from yolopoint_ros.ros.bag_tools import message_class, split_ros_args, start_node, stop_on_signals
+from yolopoint_ros.ros.executable import message_class, split_ros_args, start_node, stop_on_signals
 
 RECORD_DEPTH = 100  # keep-last history per topic: how far the bag writing may lag behind a burst
 GRAPH_POLL_PERIOD_S = 0.2  # how often the graph is checked for the topics not yet subscribed

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
@@ -21,7 +20,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import PointCloud2
 
 from yolopoint_ros.data.atomic import atomic_path
@@ -30,6 +28,7 @@ from yolopoint_ros.errors import ConfigError, ExtrapolationError, InputError, Tr
 from yolopoint_ros.eval.landmarks import LandmarkMap, spread_summary
 from yolopoint_ros.eval.plots import plot_landmark_map
 from yolopoint_ros.ros.client import landmarks_from_msg
+from yolopoint_ros.ros.executable import init_ros, stop_on_signals
 from yolopoint_ros.ros.tf_buffer import TfBuffer
 from yolopoint_ros.transform_tree import DEFAULT_CACHE_S
 
@@ -248,13 +247,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
-        rclpy.init(args=[NODE_NAME, *argv], signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as exc:  # rcl's RCLError: a malformed --ros-args section
-        print(f"{NODE_NAME}: cannot use the ROS arguments {' '.join(argv)!r}: {exc}", file=sys.stderr)
+        init_ros(NODE_NAME, argv)
+    except ConfigError as exc:
+        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         return 2
     node = LandmarkMapNode(options)
     executor = SingleThreadedExecutor()

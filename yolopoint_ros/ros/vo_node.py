@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
@@ -24,7 +23,6 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy, qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
@@ -60,6 +58,7 @@ from yolopoint_ros.ros.conversions import (
 )
 from yolopoint_ros.ros.debug_image import draw_debug_image
 from yolopoint_ros.ros.diagnostics import PipelineStats
+from yolopoint_ros.ros.executable import init_ros, stop_on_signals
 from yolopoint_ros.ros.frames import BaseOdometry, camera_pose, mount_transform
 from yolopoint_ros.ros.parameters import (
     ALL_PARAMS,
@@ -593,12 +592,10 @@ def main(argv: list[str] | None = None) -> int:
         _parse_args(rclpy.utilities.remove_ros_args(["vo_node", *argv])[1:])
     except SystemExit as exc:  # --help, or an unknown argument
         return int(exc.code or 0)
-    stop = threading.Event()  # SIGINT/SIGTERM: the worker finishes its frame, then the node goes, quietly
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    rclpy.init(args=["vo_node", *argv], signal_handler_options=SignalHandlerOptions.NO)
+    stop = stop_on_signals()  # SIGINT/SIGTERM: the worker finishes its frame, then the node goes, quietly
     node = None
     try:
+        init_ros("vo_node", argv)
         node = VoNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)

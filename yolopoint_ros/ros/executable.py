@@ -1,5 +1,5 @@
-"""What bag_player and bag_recorder share: message classes by type name, the `--ros-args` split, a stop event
-set by SIGINT or SIGTERM, and rclpy start-up."""
+"""What the executables of ros/ share: message classes by type name, the `--ros-args` split, a stop event set by
+SIGINT or SIGTERM (so each one finishes its work and exits cleanly), and rclpy start-up."""
 
 from __future__ import annotations
 
@@ -55,11 +55,16 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
-def start_node(name: str, ros_args: list[str]) -> Node:
-    """rclpy.init with the `--ros-args` sections (rclpy leaves the signals to us), then a node `name`;
-    ConfigError for a malformed ROS argument."""
+def init_ros(name: str, ros_args: list[str]) -> None:
+    """rclpy.init with the `--ros-args` sections, leaving the signals to stop_on_signals; ConfigError for a
+    malformed ROS argument."""
     try:
         rclpy.init(args=[name, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     except RuntimeError as exc:  # rcl's RCLError: a malformed --ros-args section
         raise ConfigError(f"cannot use the ROS arguments {' '.join(ros_args)!r}: {exc}") from exc
+
+
+def start_node(name: str, ros_args: list[str]) -> Node:
+    """init_ros, then a plain node `name`."""
+    init_ros(name, ros_args)
     return rclpy.create_node(name)
