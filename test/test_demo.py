@@ -3,9 +3,11 @@
 import json
 import subprocess
 import sys
+from collections import Counter
 
 from PIL import Image
 
+from yolopoint_ros.data.bag import BagReader
 from yolopoint_ros.data.poses import read_poses
 
 
@@ -21,6 +23,14 @@ def test_live_demo_runs_the_chain_and_prints_metrics_and_the_plot(tmp_path):
     assert 10 <= len(poses) <= 20  # the node may drop a few frames on a loaded machine; they are counted
     with Image.open(paths["plot"]) as plot:
         assert plot.size[0] > 800
+    # The node's outputs were recorded for Foxglove, and its landmarks mapped through TF.
+    with BagReader(tmp_path / "outputs") as bag:
+        counts = Counter(message.topic for message in bag.messages())
+    assert counts["/yolopoint_vo/odometry"] == len(poses) and counts["/tf"] >= len(poses)
+    assert counts["/tf_static"] == 1 and counts["/yolopoint_vo/debug_image/compressed"] == len(poses)
+    assert counts["/yolopoint_vo/landmarks"] == counts["/yolopoint_vo/detections_2d"] == len(poses)
+    summary = json.loads((tmp_path / "map" / "landmark_map.json").read_text())
+    assert summary["clouds_mapped"] == len(poses) and (tmp_path / "map" / "landmarks_top.png").stat().st_size > 0
 
 
 def test_demo_stops_with_a_message_when_the_node_cannot_start(tmp_path):

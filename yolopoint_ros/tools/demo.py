@@ -1,7 +1,9 @@
 """`yolopoint_demo`: the main job end to end on the embedded synthetic world (what `make demo` runs).
 
 kitti_synth -> kitti_to_bag -> bag_player and vo_node as separate processes over DDS on loopback with sim
-time -> the node's trajectory file -> kitti_eval. `--offline` runs vo_offline instead of the ROS part.
+time, bag_recorder recording the node's outputs (OUT/outputs, for Foxglove) and landmark_map mapping its
+landmarks through TF (OUT/map) -> the node's trajectory file -> kitti_eval. `--offline` runs vo_offline instead
+of the ROS part.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import argparse
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -24,6 +27,13 @@ CAMERA_TOPICS = (
     "/kitti/camera_gray_left/image_raw", "/kitti/camera_gray_left/camera_info",
     "/kitti/camera_gray_right/image_raw", "/kitti/camera_gray_right/camera_info",
 )
+# What the demo records of the node: everything a SLAM developer looks at in Foxglove.
+RECORDED_TOPICS = (
+    "/tf", "/tf_static", "/diagnostics",
+    *(f"/yolopoint_vo/{name}" for name in ("odometry", "path", "keypoints", "landmarks", "detections",
+                                            "detections_2d", "class_names", "debug_image/compressed")),
+)
+MAP_RANGE_M = 20.0  # landmark_map --max-range: stereo depth noise grows with the square of the range
 
 
 def _config_file(name: str) -> Path:
@@ -64,15 +74,24 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
         "-p", "use_sim_time:=true", "-p", f"frontend:={frontend}", *(["-p", f"weights:={weights}"] if weights else []),
         "-p", f"trajectory_file:={trajectory}", *remaps,
     ]
+    recorder_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_recorder", str(out / "outputs"), "--topics",
+                    *RECORDED_TOPICS, "--ros-args", "-p", "use_sim_time:=true"]
+    mapper_cmd = [sys.executable, "-m", "yolopoint_ros.ros.landmark_map", "--out", str(out / "map"), "--max-range",
+                  str(MAP_RANGE_M)]
     # Only the topics the node subscribes to, so waiting for their subscriber cannot hang on the others.
     player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
                   "--topics", *CAMERA_TOPICS, "--wait-for-subscribers"]
+    for stale in (out / "outputs", out / "map"):
+        shutil.rmtree(stale, ignore_errors=True)
     processes = []
     try:
-        for command in (node_cmd, player_cmd):
-            print("$ " + " ".join(command), flush=True)
-            processes.append(subprocess.Popen(command, env=env))
-        node, player = processes
+        for command, log in ((node_cmd, None), (recorder_cmd, out / "bag_recorder.log"),
+                             (mapper_cmd, out / "landmark_map.log")):
+            processes.append(_start(command, env, log))
+        node, recorder, mapper = processes
+        _wait_until_recording(out / "bag_recorder.log", node)
+        processes.append(_start(player_cmd, env))
+        player = processes[-1]
         while player.poll() is None:  # a node that fails to start would leave the player waiting forever
             if node.poll() is not None:
                 raise SystemExit(f"yolopoint_demo: vo_node exited with code {node.returncode}; see its log above")
@@ -80,10 +99,35 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
         if player.returncode != 0:
             raise SystemExit(f"yolopoint_demo: bag_player exited with code {player.returncode}")
         _wait_for_lines(trajectory, frames, timeout_s=30.0)
-    finally:  # also on Ctrl-C: no node or player is left running
-        for process in processes:
+    finally:  # also on Ctrl-C: no process is left running; the recorder and the map finish their files
+        for process in reversed(processes):
             _stop(process)
+    print(f"recorded the node's outputs: {out / 'outputs' / 'outputs.mcap'} (log {out / 'bag_recorder.log'}); "
+          f"landmark map: {out / 'map'} (log {out / 'landmark_map.log'})", flush=True)
     return trajectory
+
+
+def _start(command: list[str], env: dict[str, str], log: Path | None = None) -> subprocess.Popen:
+    """A process of the demo; `log` takes its output (else it goes to ours)."""
+    print("$ " + " ".join(command) + (f" > {log}" if log else ""), flush=True)
+    if log is None:
+        return subprocess.Popen(command, env=env)
+    with open(log, "w") as file:
+        return subprocess.Popen(command, env=env, stdout=file, stderr=subprocess.STDOUT)
+
+
+def _wait_until_recording(log: Path, node: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    """Until bag_recorder has subscribed to every recorded topic (the node publishes them all from its start),
+    so the replay's first frames are in the bag."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and node.poll() is None:
+        text = log.read_text() if log.is_file() else ""
+        if all(f"recording {topic} (" in text for topic in RECORDED_TOPICS):
+            return
+        time.sleep(0.2)
+    if node.poll() is not None:
+        raise SystemExit(f"yolopoint_demo: vo_node exited with code {node.returncode}; see its log above")
+    raise SystemExit(f"yolopoint_demo: bag_recorder did not subscribe to every topic in {timeout_s:.0f} s; see {log}")
 
 
 def _stop(process: subprocess.Popen) -> None:
