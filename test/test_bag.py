@@ -21,7 +21,7 @@ from yolopoint_ros.data.bag import (
     image_msg,
     image_topic,
 )
-from yolopoint_ros.data.kitti import KittiWriter
+from yolopoint_ros.data.kitti import KITTI_EPOCH_S, KittiWriter
 from yolopoint_ros.errors import BagError
 from yolopoint_ros.geometry import quaternion_xyzw
 from yolopoint_ros.tools import kitti_to_bag
@@ -34,6 +34,7 @@ KITTI_00_CALIB = {
     "P3": [[718.856, 0, 607.1928, -337.2877], [0, 718.856, 185.2157, 2.369057], [0, 0, 1, 0.004915215]],
 }
 FRAMES = 4
+EPOCH_NS = round(KITTI_EPOCH_S * 1e9)
 HEIGHT, WIDTH = 24, 40
 
 
@@ -87,7 +88,7 @@ def test_kitti_to_bag_images_read_back_byte_identical_with_rosbags(kitti_seq: Pa
     for msg in images:
         cam = [image_topic(c) for c in range(4)].index(msg.topic)
         image = deserialize(msg.data, msg.msgtype)
-        index = round(msg.timestamp_ns / 1e8)  # times.txt is 0.1 s per frame
+        index = round((msg.timestamp_ns - EPOCH_NS) / 1e8)  # times.txt is 0.1 s per frame, from the epoch
         encoding, pixels = expected_pixels(kitti_seq, index, cam)
         assert image.encoding == encoding
         assert (image.height, image.width, image.step) == (HEIGHT, WIDTH, pixels.strides[0])
@@ -110,7 +111,7 @@ def test_kitti_to_bag_images_read_back_byte_identical_with_mcap_reader(
                 continue
             cam = [image_topic(c) for c in range(4)].index(channel.topic)
             image = TYPESTORE.deserialize_cdr(message.data, schema.name)
-            encoding, pixels = expected_pixels(kitti_seq, round(message.log_time / 1e8), cam)
+            encoding, pixels = expected_pixels(kitti_seq, round((message.log_time - EPOCH_NS) / 1e8), cam)
             assert image.encoding == encoding
             assert image.data.tobytes() == pixels.tobytes()
             seen += 1
@@ -135,16 +136,24 @@ def test_camera_info_fields_come_from_calib(kitti_bag: Path) -> None:
         assert info.header.frame_id == image_topic(cam).split("/")[2]
 
 
-def test_ground_truth_odometry_holds_the_poses_file(kitti_seq: Path, kitti_bag: Path) -> None:
+def test_ground_truth_odometry_holds_the_poses_file_in_rep103_axes(kitti_seq: Path, kitti_bag: Path) -> None:
     poses = np.loadtxt(kitti_seq.parent.parent / "poses" / "00.txt").reshape(-1, 3, 4)
     with BagReader(kitti_bag) as reader:
         odometry = [deserialize(m.data, m.msgtype) for m in reader.messages([GROUND_TRUTH_TOPIC])]
     assert len(odometry) == FRAMES
+    # KITTI camera axes (x right, y down, z forward) -> x forward, y left, z up: (x, y, z) -> (z, -x, -y).
+    axes = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)
     for T, odom in zip(poses, odometry, strict=True):
-        assert (odom.header.frame_id, odom.child_frame_id) == ("world", "camera_gray_left")
+        assert (odom.header.frame_id, odom.child_frame_id) == ("world", "kitti_gt")
         p, q = odom.pose.pose.position, odom.pose.pose.orientation
-        np.testing.assert_allclose([p.x, p.y, p.z], T[:, 3], atol=1e-12)
-        np.testing.assert_allclose(rotation_from_xyzw(q.x, q.y, q.z, q.w), T[:, :3], atol=1e-9)
+        np.testing.assert_allclose([p.x, p.y, p.z], [T[2, 3], -T[0, 3], -T[1, 3]], atol=1e-12)
+        np.testing.assert_allclose(rotation_from_xyzw(q.x, q.y, q.z, q.w), axes @ T[:, :3] @ axes.T, atol=1e-9)
+
+
+def test_stamps_start_at_kittis_epoch_by_default(kitti_bag: Path) -> None:
+    with BagReader(kitti_bag) as reader:
+        first = next(iter(reader.messages([image_topic(0)])))
+    assert first.timestamp_ns == EPOCH_NS  # 2011-10-03: no 1970 in Foxglove, no "latest" in tf2
 
 
 def rotation_from_xyzw(x: float, y: float, z: float, w: float) -> np.ndarray:

@@ -22,6 +22,7 @@ from rosgraph_msgs.msg import Clock
 from test_bag import FRAMES, write_image_bag, write_tiny_kitti
 
 from yolopoint_ros.data.bag import GROUND_TRUTH_TOPIC, TYPESTORE, BagReader, BagWriter, image_topic
+from yolopoint_ros.data.kitti import KITTI_EPOCH_S
 from yolopoint_ros.ros.executable import message_class
 from yolopoint_ros.tools import kitti_to_bag
 
@@ -119,7 +120,8 @@ def test_every_message_of_the_bag_is_published_byte_identical_with_clock(kitti_b
             assert same_cdr(recorder.received[topic], msgs), topic
         # /clock runs from the bag start to its last message (0.3 s of bag time), never backwards
         assert recorder.clock_ns and recorder.clock_ns == sorted(recorder.clock_ns)
-        assert 0 <= min(recorder.clock_ns) <= max(recorder.clock_ns) <= 300_000_000
+        start_ns = round(KITTI_EPOCH_S * 1e9)  # kitti_to_bag's default epoch
+        assert start_ns <= min(recorder.clock_ns) <= max(recorder.clock_ns) <= start_ns + 300_000_000
     finally:
         recorder.close()
 

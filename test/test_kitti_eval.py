@@ -415,6 +415,15 @@ def test_a_run_that_dropped_frames_is_paired_with_ground_truth_by_stamp(tmp_path
     assert summary["ate_rmse_m"] < 1e-6 and summary["t_rel_percent"] < 1e-6
     assert any("16 of them without an estimate" in note for note in summary["notes"])
 
+    epoch = 1_317_600_000.0  # kitti_to_bag's default --epoch-offset; the first 20 frames dropped too
+    times_path_for(est).write_text("".join(f"{0.1 * i + epoch:.9f}\n" for i in kept if i >= 20))
+    write_poses(est, gt[kept[kept >= 20]])
+    code, out, _ = run_cli(capsys, "--gt", str(root / "poses" / "00.txt"), "--est", str(est), "--json")
+    summary = json.loads(out)
+    assert code == 0 and summary["frames"] == int(np.count_nonzero(kept >= 20)) and summary["ate_rmse_m"] < 1e-6
+    assert any("1317600000.000 s later than the ground truth's" in note for note in summary["notes"])
+
+    write_poses(est, gt[kept])
     times_path_for(est).write_text("".join(f"{0.1 * i + 0.05:.9f}\n" for i in kept))  # half a frame off
     code, _, err = run_cli(capsys, "--gt", str(root / "poses" / "00.txt"), "--est", str(est))
     assert code == 2 and "match no ground-truth stamp" in err

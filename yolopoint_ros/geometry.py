@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+# Optical axes (x right, y down, z forward: KITTI's camera axes) -> REP-103 body axes (x forward, y left, z up).
+R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
 
 def invert_transform(T: np.ndarray) -> np.ndarray:
     """Inverse of a 4×4 rigid transform T_a_b, i.e. T_b_a."""

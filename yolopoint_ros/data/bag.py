@@ -20,7 +20,7 @@ from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from yolopoint_ros.errors import BagError
-from yolopoint_ros.geometry import quaternion_xyzw
+from yolopoint_ros.geometry import R_BODY_OPTICAL, quaternion_xyzw
 from yolopoint_ros.interfaces import msg_definitions
 
 # rosbags' Jazzy store knows tf2_msgs; vision_msgs is added from the definitions the install step builds.
@@ -33,7 +33,10 @@ ROSBAG2_VERSION = 9  # the metadata version ROS 2 Jazzy's rosbag2 writes
 # kitti2bag's names: KITTI camera index -> frame id; topics are /kitti/<frame id>/{image_raw,camera_info}.
 KITTI_CAMERA_FRAMES = ("camera_gray_left", "camera_gray_right", "camera_color_left", "camera_color_right")
 GROUND_TRUTH_TOPIC = "/kitti/ground_truth/odometry"
+# The ground truth's own frames: world = the first camera pose, kitti_gt = the camera now, in REP-103 axes (x
+# forward, y left, z up) like vo_node's odom -> base_link, so the two overlay.
 WORLD_FRAME = "world"
+GROUND_TRUTH_FRAME = "kitti_gt"
 
 _Header = TYPESTORE.types["std_msgs/msg/Header"]
 _Time = TYPESTORE.types["builtin_interfaces/msg/Time"]
@@ -113,24 +116,23 @@ def camera_info_msg(P: np.ndarray, width: int, height: int, stamp_ns: int, frame
     )
 
 
-def odometry_msg(
-    T_world_cam: np.ndarray,
-    stamp_ns: int,
-    frame_id: str = WORLD_FRAME,
-    child_frame_id: str = KITTI_CAMERA_FRAMES[0],
-) -> object:
-    """nav_msgs/Odometry holding a ground-truth pose T_world_cam (twist and covariances zero)."""
-    T = np.asarray(T_world_cam, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise BagError(f"ground-truth pose at {stamp_ns} ns must be a finite 4×4 matrix, got {T.shape}")
+def odometry_msg(T_world_cam: np.ndarray, stamp_ns: int) -> object:
+    """nav_msgs/Odometry WORLD_FRAME -> GROUND_TRUTH_FRAME of a ground-truth pose T_world_cam (KITTI camera axes),
+    turned into REP-103 axes; twist and covariances zero."""
+    T_world_cam = np.asarray(T_world_cam, dtype=float)
+    if T_world_cam.shape != (4, 4) or not np.all(np.isfinite(T_world_cam)):
+        raise BagError(f"ground-truth pose at {stamp_ns} ns must be a finite 4×4 matrix, got {T_world_cam.shape}")
+    T = np.eye(4)
+    T[:3, :3] = R_BODY_OPTICAL @ T_world_cam[:3, :3] @ R_BODY_OPTICAL.T
+    T[:3, 3] = R_BODY_OPTICAL @ T_world_cam[:3, 3]
     qx, qy, qz, qw = quaternion_xyzw(T[:3, :3])
     pose = _Pose(
         position=_Point(x=T[0, 3], y=T[1, 3], z=T[2, 3]), orientation=_Quaternion(x=qx, y=qy, z=qz, w=qw)
     )
     zero = _Vector3(x=0.0, y=0.0, z=0.0)
     return _Odometry(
-        header=header(stamp_ns, frame_id),
-        child_frame_id=child_frame_id,
+        header=header(stamp_ns, WORLD_FRAME),
+        child_frame_id=GROUND_TRUTH_FRAME,
         pose=_PoseWithCovariance(pose=pose, covariance=np.zeros(36)),
         twist=_TwistWithCovariance(twist=_Twist(linear=zero, angular=zero), covariance=np.zeros(36)),
     )

@@ -24,6 +24,9 @@ from yolopoint_ros.errors import DatasetError
 PROJECTION_KEYS = ("P0", "P1", "P2", "P3")
 REQUIRED_PROJECTIONS = ("P0", "P1")
 IMAGE_FOLDERS = ("image_0", "image_1", "image_2", "image_3")
+# Where kitti_to_bag's stamps start by default: KITTI's odometry drives were recorded in autumn 2011. (A stamp of
+# 0 reads as 1970 in Foxglove and as "the latest" in tf2.)
+KITTI_EPOCH_S = 1_317_600_000.0  # 2011-10-03 00:00:00 UTC
 LABEL_FOLDER = "labels"
 DEPTH_FOLDERS = ("depth_0", "depth_1")  # per-pixel depth of cameras 0 and 1 (also that of 2 and 3: same viewpoints)
 DEPTH_SCALE = 256.0  # uint16 value per metre, as in the KITTI depth benchmark

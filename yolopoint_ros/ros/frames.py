@@ -12,10 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from yolopoint_ros.geometry import adjoint, invert_transform, rotation_from_rpy
-
-# Optical axes (x right, y down, z forward) -> REP-103 body axes (x forward, y left, z up).
-R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+from yolopoint_ros.geometry import R_BODY_OPTICAL, adjoint, invert_transform, rotation_from_rpy
 
 
 def mount_transform(xyz: Sequence[float], rpy: Sequence[float]) -> np.ndarray:

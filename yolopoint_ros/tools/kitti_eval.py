@@ -44,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mono", action="store_true", help="monocular estimate of unknown scale: implies --align sim3")
     parser.add_argument("--gt-times", help="ground-truth stamps (default: sequences/XX/times.txt beside poses/XX.txt)")
     parser.add_argument("--est-times", help="estimate stamps (default: the _times.txt our tools write beside it)")
+    parser.add_argument("--time-offset", type=float, metavar="S",
+                        help="estimate stamps minus ground-truth stamps (default: found, e.g. the --epoch-offset of "
+                             "kitti_to_bag)")
     parser.add_argument("--plot", metavar="PNG", help="write a figure: top view and errors over distance")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     args = parser.parse_args(argv)
@@ -54,10 +57,13 @@ def main(argv: list[str] | None = None) -> int:
         gt_times, est_times = _gt_times_path(args), _est_times_path(args)
         note = None
         if gt_times and est_times:  # else estimate row i is ground-truth frame i
-            frames = associate_by_stamps(read_times(gt_times), read_times(est_times), len(gt_poses), len(est_poses))
+            frames, offset_s = associate_by_stamps(read_times(gt_times), read_times(est_times), len(gt_poses),
+                                                   len(est_poses), args.time_offset)
             gt_poses = gt_poses[frames]
             dropped = int(frames[-1] - frames[0] + 1 - len(frames)) if len(frames) else 0
             note = f"poses paired with ground truth by stamp ({est_times.name}): frames {frames[0]}–{frames[-1]}"
+            if offset_s:
+                note += f", estimate stamps {offset_s:.3f} s later than the ground truth's"
             if dropped:
                 note += f", {dropped} of them without an estimate (dropped by a live run)"
         evaluation = evaluate_trajectories(gt_poses, est_poses, align)

@@ -1,7 +1,9 @@
 """kitti_to_bag: converts a KITTI odometry sequence folder into a rosbag2 (MCAP or sqlite3, kitti2bag topics).
 
-Stamps (header and bag time) are times.txt seconds plus --epoch-offset (default 0: KITTI odometry times
-start at 0). The bag is written next to OUT under a temporary name and renamed when complete.
+Stamps (header and bag time) are times.txt seconds plus --epoch-offset (default KITTI_EPOCH_S, October 2011:
+KITTI odometry times start at 0, which Foxglove shows as 1970 and tf2 reads as "the latest"). The ground truth is
+nav_msgs/Odometry world -> kitti_gt in REP-103 axes, like vo_node's odom -> base_link. The bag is written next
+to OUT under a temporary name and renamed when complete.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from yolopoint_ros.data.bag import (
     image_topic,
     odometry_msg,
 )
-from yolopoint_ros.data.kitti import IMAGE_FOLDERS, KittiSequence
+from yolopoint_ros.data.kitti import IMAGE_FOLDERS, KITTI_EPOCH_S, KittiSequence
 from yolopoint_ros.data.poses import read_poses
 from yolopoint_ros.errors import BagError, DatasetError
 from yolopoint_ros.progress import ProgressBar
@@ -92,7 +94,7 @@ def convert(
     with atomic_path(out, clean_stale=True) as tmp:
         with BagWriter(tmp, storage) as writer:
             for i in range(len(sequence)):
-                stamp_ns = round((float(sequence.times[i]) + epoch_offset_s) * 1e9)
+                stamp_ns = round(float(sequence.times[i]) * 1e9) + round(epoch_offset_s * 1e9)  # exact in ns
                 for cam in cameras:
                     frame_id = KITTI_CAMERA_FRAMES[cam]
                     image = sequence.image(i, cam)
@@ -134,7 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--frames", type=parse_frames, metavar="A:B", help="only frames A..B-1 (Python slice)"
     )
     parser.add_argument(
-        "--epoch-offset", type=float, default=0.0, metavar="S", help="seconds added to every times.txt stamp"
+        "--epoch-offset", type=float, default=KITTI_EPOCH_S, metavar="S",
+        help=f"seconds added to every times.txt stamp (default {KITTI_EPOCH_S:.0f}: 2011-10-03; 0 keeps times.txt)"
     )
     parser.add_argument("--force", action="store_true", help="replace OUT if it exists")
     return parser
