@@ -15,6 +15,8 @@ yolopoint_vo:
     input_qos: "sensor_data"
     # raw: sensor_msgs/Image on `image`; compressed: sensor_msgs/CompressedImage (JPEG/PNG) on `image/compressed` (image_transport's name, after remapping `image`)
     image_transport: "raw"
+    # true: the images are rectified (image_proc's image_rect, KITTI), P is used; false: raw images, keypoints are undistorted with camera_info's D, R and P before matching
+    rectified_images: true
     # left/right images kept while waiting for the other image of a stamp
     stereo_queue_size: 10
     # stereo: largest stamp difference of a left/right pair; 0 = identical stamps (hardware-synchronised cameras); for free-running cameras keep it under half the frame period

@@ -28,12 +28,16 @@ LATCHED = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE, durabil
 
 def synthetic_bag(folder: Path, frames: int, seed: int, *synth_args: str) -> tuple[Path, Path]:
     """(the sequence folder, its bag): kitti_synth urban at 640×192 (plus `synth_args`), then kitti_to_bag."""
-    world, bag = folder / "kitti", folder / "bag"
+    world = folder / "kitti"
     subprocess.run([*TOOL, "yolopoint_ros.tools.kitti_synth", str(world), "--frames", str(frames), "--seed", str(seed),
                     "--scenario", "urban", "--size", "640x192", *synth_args], check=True, capture_output=True)
-    subprocess.run([*TOOL, "yolopoint_ros.tools.kitti_to_bag", str(world / "sequences" / "00"), str(bag)],
-                   check=True, capture_output=True)
-    return world / "sequences" / "00", bag
+    return world / "sequences" / "00", to_bag(world / "sequences" / "00", folder / "bag")
+
+
+def to_bag(sequence: Path, bag: Path, *args: str) -> Path:
+    subprocess.run([*TOOL, "yolopoint_ros.tools.kitti_to_bag", str(sequence), str(bag), *args], check=True,
+                   capture_output=True)
+    return bag
 
 
 class TopicCollector:
@@ -82,13 +86,13 @@ def start_vo_node(log_path: Path, *params: str) -> subprocess.Popen:
                                 env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
 
-def play_and_wait(bag: Path, collector: TopicCollector, frames: int) -> None:
-    """bag_player (waits for vo_node's subscriptions, then half speed: a 2-core CPU takes every frame) and the
-    wait for the node's `frames` odometry messages."""
+def play_and_wait(bag: Path, collector: TopicCollector, frames: int, topics: tuple[str, ...] = CAMERA_TOPICS) -> None:
+    """bag_player of `topics` (waits for vo_node's subscriptions, then at 0.3× speed, 3.3 frames/s: the node takes
+    about 140 ms a frame at 640×192 on 2 cores, so none is dropped) and the wait for its `frames` odometry."""
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and collector.node.count_publishers(f"{NODE}/odometry") == 0:
         time.sleep(0.1)  # the collector hears the node before the first frame is sent
-    subprocess.run([*TOOL, "yolopoint_ros.ros.bag_player", str(bag), "--rate", "0.5", "--topics", *CAMERA_TOPICS,
+    subprocess.run([*TOOL, "yolopoint_ros.ros.bag_player", str(bag), "--rate", "0.3", "--topics", *topics,
                     "--wait-for-subscribers"], check=True, timeout=180)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and collector.count(f"{NODE}/odometry") < frames:

@@ -1,12 +1,51 @@
-"""Pinhole camera (rectified, optionally stereo) built from a KITTI projection matrix or intrinsics."""
+"""Pinhole camera (rectified, optionally stereo) built from a KITTI projection matrix or intrinsics, and the
+distortion of raw (unrectified) images: keypoints found on them are rectified point by point."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from yolopoint_ros.errors import InputError
+
+# camera_info distortion models (ROS's names) that OpenCV undistorts: the polynomial ones and the fisheye one.
+POLYNOMIAL_MODELS = ("plumb_bob", "rational_polynomial")
+FISHEYE_MODEL = "equidistant"
+
+
+@dataclass(frozen=True)
+class Distortion:
+    """A raw camera as camera_info describes it: intrinsics K and distortion D (of `model`), and the rectifying
+    rotation R and rectified intrinsics P (3×3 part of P) that map its pixels into the rectified camera."""
+
+    K: tuple[float, ...]
+    D: tuple[float, ...]
+    R: tuple[float, ...]
+    P: tuple[float, ...]
+    model: str = "plumb_bob"
+
+    def __post_init__(self) -> None:
+        if self.model not in (*POLYNOMIAL_MODELS, FISHEYE_MODEL):
+            raise InputError(f"camera_info distortion_model {self.model!r} is not supported: use "
+                             f"{', '.join(POLYNOMIAL_MODELS)} or {FISHEYE_MODEL}, or rectify the images "
+                             "(image_proc) and set rectified_images:=true")
+        if self.model == FISHEYE_MODEL and len(self.D) != 4:
+            raise InputError(f"camera_info D has {len(self.D)} values: the {FISHEYE_MODEL} model takes 4")
+        values = np.array(self.K + self.D + self.R + self.P, dtype=float)
+        if not np.all(np.isfinite(values)) or self.K[0] <= 0 or self.K[4] <= 0:
+            raise InputError(f"camera_info K, D, R of a raw camera hold NaN, inf or a zero focal length "
+                             f"(K = {list(self.K)}, D = {list(self.D)}): publish the camera's calibration")
+
+    def rectify(self, points_px: np.ndarray) -> np.ndarray:
+        """N×2 raw pixels -> N×2 pixels of the rectified camera (float32, as keypoints)."""
+        if len(points_px) == 0:
+            return np.zeros((0, 2), np.float32)
+        points = np.ascontiguousarray(points_px, np.float64).reshape(-1, 1, 2)
+        K, R, P = (np.array(m, float).reshape(3, 3) for m in (self.K, self.R, self.P))
+        undistort = cv2.fisheye.undistortPoints if self.model == FISHEYE_MODEL else cv2.undistortPoints
+        return undistort(points, K, np.array(self.D, float), R=R, P=P).reshape(-1, 2).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -20,6 +59,8 @@ class Camera:
     width: int
     height: int
     baseline_m: float = 0.0
+    # Raw images: the left and right cameras' distortion (None: the images are rectified).
+    distortion: tuple[Distortion | None, Distortion | None] = (None, None)
 
     def __post_init__(self) -> None:
         values = np.array([self.fx, self.fy, self.cx, self.cy, self.baseline_m], dtype=float)
@@ -38,6 +79,15 @@ class Camera:
     @property
     def is_stereo(self) -> bool:
         return self.baseline_m > 0.0
+
+    @property
+    def is_rectified(self) -> bool:
+        return self.distortion == (None, None)
+
+    def rectify(self, points_px: np.ndarray, side: int) -> np.ndarray:
+        """N×2 keypoints of the left (side 0) or right (1) image -> the same points in the rectified camera."""
+        distortion = self.distortion[side]
+        return points_px if distortion is None else distortion.rectify(points_px)
 
     @staticmethod
     def from_projections(P_left: np.ndarray, P_right: np.ndarray | None, width: int, height: int) -> Camera:

@@ -41,6 +41,7 @@ GROUND_TRUTH_FRAME = "kitti_gt"
 _Header = TYPESTORE.types["std_msgs/msg/Header"]
 _Time = TYPESTORE.types["builtin_interfaces/msg/Time"]
 _Image = TYPESTORE.types["sensor_msgs/msg/Image"]
+_CompressedImage = TYPESTORE.types["sensor_msgs/msg/CompressedImage"]
 _CameraInfo = TYPESTORE.types["sensor_msgs/msg/CameraInfo"]
 _RegionOfInterest = TYPESTORE.types["sensor_msgs/msg/RegionOfInterest"]
 _Odometry = TYPESTORE.types["nav_msgs/msg/Odometry"]
@@ -96,8 +97,30 @@ def image_msg(image: np.ndarray, stamp_ns: int, frame_id: str) -> object:
     )
 
 
-def camera_info_msg(P: np.ndarray, width: int, height: int, stamp_ns: int, frame_id: str) -> object:
-    """sensor_msgs/CameraInfo of a rectified camera: K from P, R = identity, D = zeros ('plumb_bob')."""
+COMPRESSED_FORMATS = ("jpeg", "png")  # image_transport's `compressed` formats
+_JPEG_QUALITY = 95
+
+
+def compressed_image_msg(image: np.ndarray, stamp_ns: int, frame_id: str, image_format: str = "jpeg") -> object:
+    """sensor_msgs/CompressedImage as image_transport's `compressed` publisher writes it: H×W uint8 (mono8) or
+    H×W×3 uint8 BGR (bgr8), JPEG (quality 95) or PNG."""
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+        raise BagError(f"image for frame {frame_id!r} is {image.dtype} {image.shape}: expected H×W or H×W×3 uint8")
+    if image_format not in COMPRESSED_FORMATS:
+        raise BagError(f"compressed format {image_format!r}: use one of {', '.join(COMPRESSED_FORMATS)}")
+    encoding = "mono8" if image.ndim == 2 else "bgr8"
+    options = [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY] if image_format == "jpeg" else []
+    ok, data = cv2.imencode(f".{'jpg' if image_format == 'jpeg' else 'png'}", image, options)
+    if not ok:
+        raise BagError(f"image for frame {frame_id!r} could not be encoded as {image_format}")
+    return _CompressedImage(header=header(stamp_ns, frame_id),
+                            format=f"{encoding}; {image_format} compressed {encoding}", data=data.reshape(-1))
+
+
+def camera_info_msg(P: np.ndarray, width: int, height: int, stamp_ns: int, frame_id: str,
+                    d: np.ndarray | None = None) -> object:
+    """sensor_msgs/CameraInfo: K from P, R = identity, D = `d` (plumb_bob; default zeros: a rectified camera)."""
     P = np.asarray(P, dtype=float)
     if P.shape != (3, 4) or not np.all(np.isfinite(P)):
         raise BagError(f"projection matrix for frame {frame_id!r} must be a finite 3×4 array, got {P.shape}")
@@ -106,7 +129,7 @@ def camera_info_msg(P: np.ndarray, width: int, height: int, stamp_ns: int, frame
         height=int(height),
         width=int(width),
         distortion_model="plumb_bob",
-        d=np.zeros(5),
+        d=np.zeros(5) if d is None else np.asarray(d, dtype=float),
         k=P[:, :3].reshape(-1).copy(),
         r=np.eye(3).reshape(-1),
         p=P.reshape(-1).copy(),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -9,7 +11,7 @@ from geometry_msgs.msg import Pose, Transform
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
-from yolopoint_ros.camera import Camera
+from yolopoint_ros.camera import Camera, Distortion
 from yolopoint_ros.errors import InputError
 from yolopoint_ros.geometry import quaternion_xyzw, transform_from_quaternion
 
@@ -184,9 +186,11 @@ def pointcloud2_to_structured(msg: PointCloud2) -> np.ndarray:
     return np.ascontiguousarray(rows).view(dtype).reshape(-1)
 
 
-def camera_from_info(left: CameraInfo, right: CameraInfo | None = None, baseline_m: float = 0.0) -> Camera:
+def camera_from_info(left: CameraInfo, right: CameraInfo | None = None, baseline_m: float = 0.0,
+                     rectified: bool = True) -> Camera:
     """A rectified Camera from camera_info: P when set (else K); stereo baseline = -P_right[0,3]/fx, or
     `baseline_m` when that is > 0 and the right P has no Tx (P[0,3] = 0: drivers that calibrate each camera alone).
+    With rectified False the images are raw: the Camera also holds each camera's K, D, R, P distortion.
 
     Raises InputError naming the field for non-finite P/K, zero focal lengths or sizes, and a bad stereo pair.
     """
@@ -213,10 +217,33 @@ def camera_from_info(left: CameraInfo, right: CameraInfo | None = None, baseline
                              "-fx*baseline (negative) as in a rectified stereo calibration, or set the node "
                              "parameter stereo_baseline_m")
     camera = Camera.from_projections(P_left, P_right, int(left.width), int(left.height))
+    if not rectified:
+        sides = (left, right) if right is not None else (left,)
+        camera = dataclasses.replace(camera, distortion=tuple(distortion_from_info(info) for info in sides)
+                                     + (None,) * (2 - len(sides)))
     if right is not None and (right.width, right.height) != (left.width, left.height):
         raise InputError(f"left camera_info is {left.width}x{left.height} but the right one is "
                          f"{right.width}x{right.height}: a rectified pair has one size")
     return camera
+
+
+def distortion_from_info(info: CameraInfo) -> Distortion | None:
+    """The raw camera's K, D, R, P of a camera_info; None when they change nothing (no distortion, R identity, P's
+    intrinsics = K)."""
+    K, R = np.asarray(info.k, float), np.asarray(info.r, float)
+    if not np.any(R):  # unset (an uncalibrated or monocular driver): no rectifying rotation
+        R = np.eye(3).reshape(-1)
+    P = np.asarray(info.p, float).reshape(3, 4)[:, :3].reshape(-1)
+    if P[0] == 0.0:
+        P = K
+    if not np.any(np.asarray(info.d, float)) and np.allclose(R, np.eye(3).reshape(-1)) and np.allclose(P, K):
+        return None
+    return Distortion(tuple(K), tuple(float(d) for d in info.d), tuple(R), tuple(P), info.distortion_model)
+
+
+def looks_distorted(info: CameraInfo) -> bool:
+    """camera_info describes a lens distortion (non-zero D)."""
+    return bool(np.any(np.asarray(info.d, float)))
 
 
 def pose_from_matrix(T: np.ndarray) -> Pose:

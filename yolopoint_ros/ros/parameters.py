@@ -64,6 +64,8 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("image_transport", "raw", "raw: sensor_msgs/Image on `image`; compressed: sensor_msgs/CompressedImage "
               "(JPEG/PNG) on `image/compressed` (image_transport's name, after remapping `image`)",
               choices=("raw", "compressed")),
+    ParamSpec("rectified_images", True, "true: the images are rectified (image_proc's image_rect, KITTI), P is used; "
+              "false: raw images, keypoints are undistorted with camera_info's D, R and P before matching"),
     ParamSpec("stereo_queue_size", 10, "left/right images kept while waiting for the other image of a stamp",
               low=1, high=1000),
     ParamSpec("stereo_max_interval_s", 0.0, "stereo: largest stamp difference of a left/right pair; 0 = identical "

@@ -49,6 +49,7 @@ from yolopoint_ros.ros.conversions import (
     compressed_to_numpy,
     copy_header,
     image_to_numpy,
+    looks_distorted,
     numpy_to_compressed,
     numpy_to_image,
     pose_from_matrix,
@@ -155,6 +156,7 @@ class VoNode(Node):
         self._pairer: StereoPairer[Image | CompressedImage] = StereoPairer(
             values["stereo_queue_size"], round(values["stereo_max_interval_s"] * 1e9))
         self._baseline_m = values["stereo_baseline_m"]
+        self._rectified_images = values["rectified_images"]
         self._compressed = values["image_transport"] == "compressed"
         self._infos: dict[str, CameraInfo | None] = {"left": None, "right": None}
         self._info_camera: tuple[tuple, Camera] | None = None
@@ -310,9 +312,16 @@ class VoNode(Node):
     def _camera(self) -> Camera:
         """The camera of the latest camera_info (both exist: _submit holds frames until they do)."""
         left, right = self._infos["left"], self._infos["right"] if self._stereo else None
-        key = tuple((tuple(info.p), tuple(info.k), info.width, info.height) for info in (left, right) if info)
+        key = tuple((tuple(info.p), tuple(info.k), tuple(info.d), tuple(info.r), info.distortion_model, info.width,
+                     info.height) for info in (left, right) if info)
         if self._info_camera is None or self._info_camera[0] != key:
-            self._info_camera = (key, camera_from_info(left, right, self._baseline_m))
+            self._info_camera = (key, camera_from_info(left, right, self._baseline_m, self._rectified_images))
+            if self._rectified_images and looks_distorted(left) and self._topic("image").endswith("image_raw"):
+                self.get_logger().warning(
+                    f"{self._topic('image')} looks unrectified: its camera_info has distortion D = {list(left.d)}, "
+                    "but rectified_images is true, so keypoints are taken as rectified pixels. Set "
+                    "-p rectified_images:=false, or remap image to the rectified topic (image_proc's image_rect)",
+                    once=True)
         return self._info_camera[1]
 
     def _images(self, pending: _Pending, camera: Camera) -> tuple[np.ndarray, np.ndarray | None] | None:

@@ -18,12 +18,14 @@ import numpy as np
 
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.bag import (
+    COMPRESSED_FORMATS,
     GROUND_TRUTH_TOPIC,
     KITTI_CAMERA_FRAMES,
     STORAGES,
     BagWriter,
     camera_info_msg,
     camera_info_topic,
+    compressed_image_msg,
     image_msg,
     image_topic,
     odometry_msg,
@@ -88,6 +90,7 @@ def convert(
     storage: str,
     epoch_offset_s: float,
     force: bool,
+    compressed: str | None = None,
 ) -> dict[str, int]:
     """Write the bag atomically; returns messages written per topic."""
     progress = ProgressBar(len(sequence), f"kitti_to_bag {sequence.name}", "frames")
@@ -99,7 +102,11 @@ def convert(
                     frame_id = KITTI_CAMERA_FRAMES[cam]
                     image = sequence.image(i, cam)
                     height, width = image.shape[:2]
-                    writer.write(image_topic(cam), stamp_ns, image_msg(image, stamp_ns, frame_id))
+                    if compressed:  # image_transport's name for the compressed stream of the image topic
+                        writer.write(f"{image_topic(cam)}/compressed", stamp_ns,
+                                     compressed_image_msg(image, stamp_ns, frame_id, compressed))
+                    else:
+                        writer.write(image_topic(cam), stamp_ns, image_msg(image, stamp_ns, frame_id))
                     info = camera_info_msg(sequence.calib[f"P{cam}"], width, height, stamp_ns, frame_id)
                     writer.write(camera_info_topic(cam), stamp_ns, info)
                 if poses is not None:
@@ -139,6 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--epoch-offset", type=float, default=KITTI_EPOCH_S, metavar="S",
         help=f"seconds added to every times.txt stamp (default {KITTI_EPOCH_S:.0f}: 2011-10-03; 0 keeps times.txt)"
     )
+    parser.add_argument("--compressed", choices=COMPRESSED_FORMATS,
+                        help="images as sensor_msgs/CompressedImage on <image topic>/compressed (jpeg or png), as "
+                             "image_transport records them")
     parser.add_argument("--force", action="store_true", help="replace OUT if it exists")
     return parser
 
@@ -163,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         cameras = selected_cameras(sequence, args.cameras)
         poses = ground_truth(sequence, args.poses)
         started = time.monotonic()
-        counts = convert(sequence, out, cameras, poses, args.storage, args.epoch_offset, args.force)
+        counts = convert(sequence, out, cameras, poses, args.storage, args.epoch_offset, args.force,
+                         args.compressed)
     except (DatasetError, BagError) as exc:
         print(f"kitti_to_bag: {exc}", file=sys.stderr)
         return 1

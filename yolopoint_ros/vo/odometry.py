@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -96,10 +97,11 @@ class VisualOdometry:
         timings["filter"] = _elapsed_ms(start)
 
         start = time.perf_counter()
-        left = filtered.left
+        # Matching and geometry work in the rectified camera; the result keeps the image's own pixels.
+        left = self._rectified(filtered.left, 0)
         points_cam = np.full((len(left), 3), np.nan)
         if stereo:
-            points_cam = self._triangulate(left, filtered.right, frame)
+            points_cam = self._triangulate(left, self._rectified(filtered.right, 1), frame)
         temporal = Matches.empty()
         if self._previous is not None:
             temporal = self._match(self._previous.features, left)
@@ -126,7 +128,8 @@ class VisualOdometry:
                                          else num_inliers, self.config)
         return FrameResult(
             stamp_s=frame.stamp_s, index=frame.index, T_world_cam=self._T_world_cam.copy(), T_prev_cam=step,
-            state=state, features=left, track_ids=track_ids, dynamic_keypoints_px=filtered.dynamic_keypoints_px,
+            state=state, features=filtered.left, track_ids=track_ids,
+            dynamic_keypoints_px=filtered.dynamic_keypoints_px,
             boxes=filtered.boxes, dynamic_box_mask=filtered.dynamic_box_mask, num_matches=len(temporal),
             num_inliers=num_inliers, covariance=covariance, points_cam=points_cam, inlier_mask=inlier_mask,
             timings_ms=timings,
@@ -175,6 +178,12 @@ class VisualOdometry:
         return _Filtered(detected[0].subset(~drop_left), right, detected[0].keypoints_px[drop_left],
                          left_boxes, box_is_dynamic)
 
+    def _rectified(self, features: Features, side: int) -> Features:
+        """Features with their keypoints moved into the rectified camera (the same object for rectified images)."""
+        if self.camera.is_rectified:
+            return features
+        return dataclasses.replace(features, keypoints_px=self.camera.rectify(features.keypoints_px, side))
+
     def _match(self, features_a: Features, features_b: Features,
                candidates: tuple[np.ndarray, np.ndarray] | None = None) -> Matches:
         config = self.config
@@ -193,7 +202,7 @@ class VisualOdometry:
         keypoints_right = right.keypoints_px[pairs.index_b]
         disparity = (keypoints_left[:, 0] - keypoints_right[:, 0]).astype(np.float64)
         usable = np.ones(len(pairs), bool)
-        if config.stereo_patch_radius_px > 0:
+        if config.stereo_patch_radius_px > 0 and self.camera.is_rectified:  # patches need rectified images
             disparity, usable = refine_disparities(_gray(frame.left), _gray(frame.right), keypoints_left,
                                                    keypoints_right, config.stereo_patch_radius_px,
                                                    config.stereo_search_radius_px)
