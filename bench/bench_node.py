@@ -48,6 +48,10 @@ SOURCE = Path(__file__).resolve().parent.parent  # this checkout
 TOPICS = {"image": "/kitti/camera_gray_left/image_raw", "camera_info": "/kitti/camera_gray_left/camera_info",
           "right/image": "/kitti/camera_gray_right/image_raw",
           "right/camera_info": "/kitti/camera_gray_right/camera_info"}
+# The node's input names for each of them: today's (stereo left/image_rect..., mono image, camera_info) and those of
+# checkouts before the stereo inputs were renamed (image, right/image), so --baseline-source can run one.
+NODE_INPUTS = {"image": ("image", "left/image_rect"), "camera_info": ("camera_info", "left/camera_info"),
+               "right/image": ("right/image", "right/image_rect"), "right/camera_info": ("right/camera_info",)}
 KITTI_HZ = 10.0
 
 
@@ -136,7 +140,7 @@ def start_node(frontend: list[str], mode: str, log: Path, source: Path) -> subpr
     params = []
     for flag, value in zip(frontend[::2], frontend[1::2], strict=True):
         params += ["-p", f"{flag.lstrip('-')}:={value}"]
-    remaps = [arg for name, topic in TOPICS.items() for arg in ("-r", f"{name}:={topic}")]
+    remaps = [arg for key, topic in TOPICS.items() for name in NODE_INPUTS[key] for arg in ("-r", f"{name}:={topic}")]
     config = source / "config"
     command = [sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file",
                str(config / "vo.yaml"), "--params-file", str(config / "kitti.yaml"), "-p", f"mode:={mode}",

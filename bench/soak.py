@@ -25,8 +25,9 @@ from std_srvs.srv import Trigger
 
 from yolopoint_ros.tools import kitti_synth, kitti_to_bag
 
-TOPICS = {"image": "/kitti/camera_gray_left/image_raw", "camera_info": "/kitti/camera_gray_left/camera_info",
-          "right/image": "/kitti/camera_gray_right/image_raw",
+TOPICS = {"left/image_rect": "/kitti/camera_gray_left/image_raw",
+          "left/camera_info": "/kitti/camera_gray_left/camera_info",
+          "right/image_rect": "/kitti/camera_gray_right/image_raw",
           "right/camera_info": "/kitti/camera_gray_right/camera_info"}
 NAMESPACE = "soak"
 RSS_PERIOD_S = 0.5

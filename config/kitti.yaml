@@ -2,8 +2,8 @@
 # Replay a bag written by kitti_to_bag:
 #   bag_player BAG --wait-for-subscribers &
 #   vo_node --ros-args --params-file config/vo.yaml --params-file config/kitti.yaml \
-#     -r image:=/kitti/camera_gray_left/image_raw -r camera_info:=/kitti/camera_gray_left/camera_info \
-#     -r right/image:=/kitti/camera_gray_right/image_raw -r right/camera_info:=/kitti/camera_gray_right/camera_info
+#     -r left/image_rect:=/kitti/camera_gray_left/image_raw -r left/camera_info:=/kitti/camera_gray_left/camera_info \
+#     -r right/image_rect:=/kitti/camera_gray_right/image_raw -r right/camera_info:=/kitti/camera_gray_right/camera_info
 yolopoint_vo:
   ros__parameters:
     mode: "stereo"

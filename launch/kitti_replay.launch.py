@@ -13,9 +13,9 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 CAMERA_TOPICS = {
-    "image": "/kitti/camera_gray_left/image_raw",
-    "camera_info": "/kitti/camera_gray_left/camera_info",
-    "right/image": "/kitti/camera_gray_right/image_raw",
+    "left/image_rect": "/kitti/camera_gray_left/image_raw",
+    "left/camera_info": "/kitti/camera_gray_left/camera_info",
+    "right/image_rect": "/kitti/camera_gray_right/image_raw",
     "right/camera_info": "/kitti/camera_gray_right/camera_info",
 }
 

@@ -39,5 +39,6 @@ def test_launch_remappings_are_the_node_inputs_and_the_kitti_topics():
     tree = ast.parse(LAUNCH.read_text())
     assignment = next(n for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "CAMERA_TOPICS")
     exec(compile(ast.Module([assignment], []), str(LAUNCH), "exec"), namespace)  # the plain dict literal only
-    assert set(namespace["CAMERA_TOPICS"]) == {"image", "camera_info", "right/image", "right/camera_info"}
+    assert set(namespace["CAMERA_TOPICS"]) == {"left/image_rect", "left/camera_info", "right/image_rect",
+                                               "right/camera_info"}
     assert all(t.startswith("/kitti/camera_gray_") for t in namespace["CAMERA_TOPICS"].values())

@@ -36,6 +36,7 @@ from yolopoint_ros.ros.parameters import ALL_PARAMS
 from yolopoint_ros.ros.stereo_sync import StereoPairer
 from yolopoint_ros.ros.vo_node import main
 from yolopoint_ros.tools import kitti_to_bag, vo_offline
+from yolopoint_ros.tools.demo import CAMERA_TOPICS, NODE_INPUTS
 from yolopoint_ros.vo.types import FrameResult, TrackingState
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
@@ -94,9 +95,13 @@ class VoNodeProcess:
         self._log = open(log_path, "w")  # noqa: SIM115 (closed in stop)
         self.process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, env=env)
         reliable = QoSProfile(depth=50)
-        self.publishers = {name: client.create_publisher(kind, f"/{namespace}/{name}", reliable) for name, kind in
-                           (("image", Image), ("camera_info", CameraInfo), ("right/image", Image),
-                            ("right/camera_info", CameraInfo))}
+        # The tests' names for the inputs -> the node's topics (stereo ones as rtabmap names them).
+        names = {"image": "image", "camera_info": "camera_info"} if "mode:=mono" in params else {
+            "image": "left/image_rect", "camera_info": "left/camera_info", "right/image": "right/image_rect",
+            "right/camera_info": "right/camera_info"}
+        kinds = {"image": Image, "camera_info": CameraInfo, "right/image": Image, "right/camera_info": CameraInfo}
+        self.publishers = {name: client.create_publisher(kinds[name], f"/{namespace}/{topic}", reliable)
+                           for name, topic in names.items()}
         self.received: dict[str, list] = defaultdict(list)
         self.lock = threading.Lock()
         for name, kind in self.OUTPUTS.items():
@@ -464,10 +469,7 @@ def test_bag_replay_through_vo_node_gives_the_vo_offline_trajectory(tmp_path):
                             "--no-progress"]) == 0
 
     live = tmp_path / "live.txt"
-    topics = {"image": "/kitti/camera_gray_left/image_raw", "camera_info": "/kitti/camera_gray_left/camera_info",
-              "right/image": "/kitti/camera_gray_right/image_raw",
-              "right/camera_info": "/kitti/camera_gray_right/camera_info"}
-    remaps = [arg for name, topic in topics.items() for arg in ("-r", f"{name}:={topic}")]
+    remaps = [arg for name, topic in zip(NODE_INPUTS, CAMERA_TOPICS, strict=True) for arg in ("-r", f"{name}:={topic}")]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     node = subprocess.Popen([sys.executable, "-m", "yolopoint_ros.ros.vo_node", "--ros-args", "--params-file",
                              str(CONFIG / "vo.yaml"), "--params-file", str(CONFIG / "kitti.yaml"),
@@ -478,7 +480,7 @@ def test_bag_replay_through_vo_node_gives_the_vo_offline_trajectory(tmp_path):
         # Slow replay (2 Hz) so the node never has to drop a frame (newest-frame-wins would skip some):
         # measured up to 120 ms per frame on a loaded 2-core machine.
         player = subprocess.run([sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", "0.2",
-                                 "--wait-for-subscribers", "--no-clock", "--topics", *topics.values()],
+                                 "--wait-for-subscribers", "--no-clock", "--topics", *CAMERA_TOPICS],
                                 capture_output=True, text=True, timeout=120, env=env)
         assert player.returncode == 0, player.stderr
         wait_for(lambda: live.is_file() and len(live.read_text().splitlines()) == frames,

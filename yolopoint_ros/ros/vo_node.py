@@ -76,6 +76,11 @@ from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
 
 NODE_NAME = "yolopoint_vo"
+# Input topics (image, camera_info) per camera, named as rtabmap and stereo_image_proc name them (stereo) and as
+# image_proc does (mono); relative, so a remap or a namespace points them at the driver.
+INPUT_TOPICS = {"stereo": {"left": ("left/image_rect", "left/camera_info"),
+                           "right": ("right/image_rect", "right/camera_info")},
+                "mono": {"left": ("image", "camera_info")}}
 _THROTTLE_S = 5.0  # each kind of rejected frame is logged at most once per interval
 # A stamp this far behind the last one is a bag loop or a restarted driver (reset); less is an out-of-order frame.
 _LOOP_JUMP_S = 1.0
@@ -116,6 +121,7 @@ class VoNode(Node):
             _descriptor(spec)).value for spec in ALL_PARAMS}
         self._config = vo_config_from(values)
         self._stereo = self._config.mode == "stereo"
+        self._inputs = INPUT_TOPICS[self._config.mode]
         self._mount_parameters = mount_transform(values["camera_mount_xyz"], values["camera_mount_rpy"])
         self._odometry = BaseOdometry(self._mount_parameters, values["planar"])
         # (base, camera) frames whose mounting is decided, and whether the node publishes it on /tf_static
@@ -177,8 +183,8 @@ class VoNode(Node):
         self._worker.start()
         self.get_logger().info(
             f"frontend {self._frontend.name}, mode {self._config.mode}, box_source {self._config.box_source}, "
-            f"classes {list(self._class_names)}; waiting for {self._topic('image')}"
-            + (f" and {self._topic('right/image')}" if self._stereo else ""))
+            f"classes {list(self._class_names)}; waiting for {self._image_name('left')}"
+            + (f" and {self._image_name('right')}" if self._stereo else ""))
 
     # --- set-up -----------------------------------------------------------------------------------------
     def _create_publishers(self) -> None:
@@ -202,18 +208,18 @@ class VoNode(Node):
     def _create_subscriptions(self, input_qos: str) -> None:
         qos = qos_profile_sensor_data if input_qos == "sensor_data" else QoSProfile(depth=10)
         image_type = CompressedImage if self._compressed else Image
-        self.create_subscription(CameraInfo, "camera_info", lambda m: self._on_camera_info("left", m), qos)
-        if self._stereo:
-            self.create_subscription(CameraInfo, "right/camera_info", lambda m: self._on_camera_info("right", m), qos)
-            self.create_subscription(image_type, self._image_topic("image"),
-                                     lambda m: self._on_stereo_image("left", m), qos)
-            self.create_subscription(image_type, self._image_topic("right/image"),
-                                     lambda m: self._on_stereo_image("right", m), qos)
-        else:
-            self.create_subscription(image_type, self._image_topic("image"), lambda m: self._submit(m, None), qos)
+        for side, (image_topic, info_topic) in self._inputs.items():
+            self.create_subscription(CameraInfo, info_topic, lambda m, s=side: self._on_camera_info(s, m), qos)
+            on_image = (lambda m, s=side: self._on_stereo_image(s, m)) if self._stereo else (
+                lambda m: self._submit(m, None))
+            self.create_subscription(image_type, self._image_topic(image_topic), on_image, qos)
 
     def _topic(self, name: str) -> str:
         return self.resolve_topic_name(name)
+
+    def _image_name(self, side: str) -> str:
+        """The resolved image topic of a camera, as the node subscribes it."""
+        return self._topic(self._image_topic(self._inputs[side][0]))
 
     def _image_topic(self, name: str) -> str:
         """The image topic as image_transport names it: the (remapped) base topic, plus /compressed."""
@@ -234,8 +240,8 @@ class VoNode(Node):
         pair = self._pairer.add(side, stamp_ns, msg)
         if self._pairer.unpaired > unpaired_before:
             self._reject("unpaired",
-                         f"stereo: an image without a partner on {self._topic('image')} / "
-                         f"{self._topic('right/image')} was dropped ({self._pairer.unpaired} so far): pairs need "
+                         f"stereo: an image without a partner on {self._image_name('left')} / "
+                         f"{self._image_name('right')} was dropped ({self._pairer.unpaired} so far): pairs need "
                          f"stamps at most stereo_max_interval_s = {self._pairer.max_interval_ns * 1e-9} s apart "
                          "(raise it for cameras that are not hardware-synchronised)",
                          self._pairer.unpaired - unpaired_before)
@@ -243,9 +249,9 @@ class VoNode(Node):
             self._submit(*pair)
 
     def _missing_camera_info(self) -> str | None:
-        for side, topic in (("left", "camera_info"), ("right", "right/camera_info")):
-            if self._infos[side] is None and (side == "left" or self._stereo):
-                return self._topic(topic)
+        for side, (_, info_topic) in self._inputs.items():
+            if self._infos[side] is None:
+                return self._topic(info_topic)
         return None
 
     def _on_camera_info(self, side: str, msg: CameraInfo) -> None:
@@ -316,11 +322,12 @@ class VoNode(Node):
                      info.height) for info in (left, right) if info)
         if self._info_camera is None or self._info_camera[0] != key:
             self._info_camera = (key, camera_from_info(left, right, self._baseline_m, self._rectified_images))
-            if self._rectified_images and looks_distorted(left) and self._topic("image").endswith("image_raw"):
+            image = self._image_name("left")
+            if self._rectified_images and looks_distorted(left) and "image_raw" in image.split("/"):
                 self.get_logger().warning(
-                    f"{self._topic('image')} looks unrectified: its camera_info has distortion D = {list(left.d)}, "
-                    "but rectified_images is true, so keypoints are taken as rectified pixels. Set "
-                    "-p rectified_images:=false, or remap image to the rectified topic (image_proc's image_rect)",
+                    f"{image} looks unrectified: its camera_info has distortion D = {list(left.d)}, but "
+                    "rectified_images is true, so keypoints are taken as rectified pixels. Set "
+                    "-p rectified_images:=false, or remap the image to the rectified topic (image_proc's image_rect)",
                     once=True)
         return self._info_camera[1]
 
@@ -586,12 +593,13 @@ def _landmarks(result: FrameResult) -> Landmarks:
 def _parse_args(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="vo_node", formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="YOLOPoint visual odometry node (name yolopoint_vo). Subscribes image, camera_info "
-                    "(+ right/image, right/camera_info in stereo); publishes ~/keypoints, ~/detections, "
+        description="YOLOPoint visual odometry node (name yolopoint_vo). Subscribes left/image_rect, "
+                    "left/camera_info, right/image_rect, right/camera_info (stereo) or image, camera_info (mono), "
+                    "<image>/compressed with image_transport:=compressed; publishes ~/keypoints, ~/detections, "
                     "~/detections_2d, ~/landmarks (stereo), ~/odometry, ~/path, ~/debug_image, ~/class_names, "
                     "/tf, /tf_static, /diagnostics; service ~/reset.",
         epilog="usage with ROS arguments:\n  vo_node --ros-args --params-file config/vo.yaml "
-               "-r image:=/cam/left/image_raw ...\n\nparameters:\n" + help_text())
+               "-r left/image_rect:=/cam/left/image_rect ...\n\nparameters:\n" + help_text())
     return parser.parse_args(argv)
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from yolopoint_ros.features.factory import DEFAULT_FRONTEND, FRONTENDS
 
 # The node's inputs and the kitti2bag-style topics that kitti_to_bag writes for them.
-NODE_INPUTS = ("image", "camera_info", "right/image", "right/camera_info")
+NODE_INPUTS = ("left/image_rect", "left/camera_info", "right/image_rect", "right/camera_info")
 CAMERA_TOPICS = (
     "/kitti/camera_gray_left/image_raw", "/kitti/camera_gray_left/camera_info",
     "/kitti/camera_gray_right/image_raw", "/kitti/camera_gray_right/camera_info",
