@@ -16,13 +16,14 @@ from tf2_msgs.msg import TFMessage
 from vision_msgs.msg import Detection2DArray
 
 from yolopoint_ros.data.bag import camera_info_topic
-from yolopoint_ros.geometry import invert_transform, transform_from_quaternion
+from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.ros.client import (
     detections_from_detection2d_array,
     detections_from_msg,
     keypoints_from_msg,
     landmarks_from_msg,
 )
+from yolopoint_ros.ros.conversions import pose_to_matrix, transform_to_matrix
 from yolopoint_ros.ros.frames import mount_transform
 
 FRAMES = 12
@@ -31,13 +32,6 @@ MAP_RANGE_M = 20.0
 
 def stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
-
-
-def matrix(transform) -> np.ndarray:
-    """geometry_msgs/Transform or Pose -> 4×4."""
-    t = getattr(transform, "translation", None) or transform.position
-    q = getattr(transform, "rotation", None) or transform.orientation
-    return transform_from_quaternion((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
 
 
 @pytest.fixture(scope="module")
@@ -86,24 +80,24 @@ def test_tf_carries_odom_to_base_link_at_every_odometry_stamp_with_the_same_pose
         edge = tf[stamp_ns(odometry.header)]
         assert (edge.header.frame_id, edge.child_frame_id) == ("odom", "base_link")
         assert (odometry.header.frame_id, odometry.child_frame_id) == ("odom", "base_link")
-        np.testing.assert_allclose(matrix(edge.transform), matrix(odometry.pose.pose), atol=1e-6)
+        np.testing.assert_allclose(transform_to_matrix(edge.transform), pose_to_matrix(odometry.pose.pose), atol=1e-6)
     assert len(tf) == FRAMES
     # The car drives forward: x grows in odom (REP-103), the base stays level.
-    last = matrix(replay[f"{NODE}/odometry"][-1].pose.pose)
+    last = pose_to_matrix(replay[f"{NODE}/odometry"][-1].pose.pose)
     assert last[0, 3] > 2.0 and abs(last[2, 3]) < 0.2
 
 
 def test_tf_static_mounts_the_camera_on_base_link_in_optical_axes(replay):
     (static,) = [t for message in replay["/tf_static"] for t in message.transforms]
     assert (static.header.frame_id, static.child_frame_id) == ("base_link", "camera_gray_left")
-    np.testing.assert_allclose(matrix(static.transform), mount_transform((0, 0, 0), (0, 0, 0)), atol=1e-9)
+    np.testing.assert_allclose(transform_to_matrix(static.transform), mount_transform((0, 0, 0), (0, 0, 0)), atol=1e-9)
 
 
 def test_landmarks_chained_through_tf_project_onto_their_keypoints(replay):
     """odom -> base_link (/tf) · base_link -> camera (/tf_static) puts each landmark in odom; moved back into the
     camera at the same stamp and projected with camera_info's K, it lands on its keypoint."""
-    tf = {stamp_ns(t.header): matrix(t.transform) for message in replay["/tf"] for t in message.transforms}
-    T_base_cam = matrix(replay["/tf_static"][0].transforms[0].transform)
+    tf = {stamp_ns(t.header): transform_to_matrix(t.transform) for message in replay["/tf"] for t in message.transforms}
+    T_base_cam = transform_to_matrix(replay["/tf_static"][0].transforms[0].transform)
     K = np.asarray(replay[camera_info_topic(0)][0].k, float).reshape(3, 3)
     keypoints = by_stamp(replay[f"{NODE}/keypoints"])
     checked = inliers = 0

@@ -13,7 +13,8 @@ from kitti_replay import NODE, TopicCollector, play_and_wait, start_vo_node, sto
 from nav_msgs.msg import Odometry
 
 from yolopoint_ros.data.poses import read_poses, write_poses
-from yolopoint_ros.geometry import invert_transform, rotation_from_rpy, transform_from_quaternion
+from yolopoint_ros.geometry import invert_transform, rotation_from_rpy
+from yolopoint_ros.ros.conversions import pose_to_matrix
 from yolopoint_ros.ros.frames import R_BODY_OPTICAL, mount_transform
 
 FRAMES = 16
@@ -37,11 +38,6 @@ PUBLISHER = textwrap.dedent(f"""
     node.create_publisher(TFMessage, "/tf_static", qos).publish(TFMessage(transforms=[edge]))
     rclpy.spin(node)
 """)
-
-
-def matrix(pose) -> np.ndarray:
-    p, q = pose.position, pose.orientation
-    return transform_from_quaternion((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +74,7 @@ def mounted_run(tmp_path_factory):
     assert code == 0, log[-3000:]
     odometry = collector.messages()[f"{NODE}/odometry"]
     assert len(odometry) == FRAMES, log[-3000:]
-    return truth, np.array([matrix(o.pose.pose) for o in odometry]), log
+    return truth, np.array([pose_to_matrix(o.pose.pose) for o in odometry]), log
 
 
 def test_the_mounting_comes_from_the_robots_tf(mounted_run):

@@ -261,6 +261,12 @@ def pose_to_matrix(pose: Pose) -> np.ndarray:
     return transform_from_quaternion((pose.position.x, pose.position.y, pose.position.z), (q.x, q.y, q.z, q.w))
 
 
+def transform_to_matrix(transform: Transform) -> np.ndarray:
+    """geometry_msgs/Transform -> 4×4 transform (the rotation normalised)."""
+    t, q = transform.translation, transform.rotation
+    return transform_from_quaternion((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+
+
 def transform_from_matrix(T: np.ndarray) -> Transform:
     """4×4 transform T_parent_child -> geometry_msgs/Transform (the body of a TF edge parent -> child)."""
     transform = Transform()

@@ -87,7 +87,7 @@ class LandmarkMapNode(Node):
         self._waiting: deque[_Cloud] = deque()
         self._lock = threading.Lock()
         self._skip_logged_at: dict[str, float] = {}
-        self.last_cloud_monotonic = time.monotonic()
+        self.last_cloud_monotonic: float | None = None  # --idle-timeout counts from the first cloud on
         self.create_subscription(PointCloud2, options.landmarks_topic, self._on_cloud, QoSProfile(depth=100))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(RETRY_PERIOD_S, self._retry, clock=steady)
@@ -230,7 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "square of the range; default: all)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--idle-timeout", type=float, metavar="S",
-                        help="stop after S seconds without a landmarks cloud (e.g. after a bag ends)")
+                        help="stop S seconds after the last landmarks cloud (e.g. when a bag ends); counts from the "
+                             "first cloud, so a slow start does not stop it")
     return parser
 
 
@@ -263,7 +264,8 @@ def main(argv: list[str] | None = None) -> int:
             now = time.monotonic()
             if options.duration_s is not None and now - start >= options.duration_s:
                 break
-            if options.idle_timeout_s is not None and now - node.last_cloud_monotonic >= options.idle_timeout_s:
+            idle_since = node.last_cloud_monotonic
+            if None not in (options.idle_timeout_s, idle_since) and now - idle_since >= options.idle_timeout_s:
                 node.get_logger().info(f"no landmarks cloud for {options.idle_timeout_s} s: stopping")
                 break
         summary = node.finish()
