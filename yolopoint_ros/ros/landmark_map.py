@@ -51,6 +51,7 @@ class MapOptions:
     duration_s: float | None = None
     idle_timeout_s: float | None = None
     max_range_m: float | None = None  # landmarks farther from the camera are not mapped
+    inliers_only: bool = False  # map only landmarks that were inliers of their frame's pose
 
     def __post_init__(self) -> None:
         for flag, value in (("--tf-cache", self.tf_cache_s), ("--tf-timeout", self.tf_timeout_s),
@@ -111,6 +112,9 @@ class LandmarkMapNode(Node):
         if self.options.max_range_m is not None:
             in_range = np.linalg.norm(landmarks.points, axis=1) <= self.options.max_range_m
             self.counts["landmarks_beyond_range"] += int(np.count_nonzero(~in_range))
+        if self.options.inliers_only:
+            self.counts["landmarks_not_inliers"] += int(np.count_nonzero(in_range & ~landmarks.inlier))
+            in_range &= landmarks.inlier
         stamp = msg.header.stamp
         cloud = _Cloud(stamp.sec * 1_000_000_000 + stamp.nanosec, msg.header.frame_id,
                        landmarks.track_ids[in_range].astype(np.int64), landmarks.points[in_range].astype(float),
@@ -168,7 +172,7 @@ class LandmarkMapNode(Node):
 
     def counters(self) -> dict[str, int]:
         keys = ("clouds_received", "clouds_mapped", "clouds_waited_for_tf", *(f"skipped_{r}" for r in SKIP_REASONS),
-                "extrapolation_errors", "landmarks_beyond_range")
+                "extrapolation_errors", "landmarks_beyond_range", "landmarks_not_inliers")
         return {**{key: self.counts[key] for key in keys}, "tf_rejected": self.tf.rejected}
 
     def _publish_diagnostics(self) -> None:
@@ -228,6 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-range", type=float, metavar="M",
                         help="map only landmarks within M metres of the camera (stereo depth noise grows with the "
                              "square of the range; default: all)")
+    parser.add_argument("--inliers-only", action="store_true",
+                        help="map only landmarks that were inliers of their frame's pose (cuts the tail of wrong "
+                             "stereo matches)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--idle-timeout", type=float, metavar="S",
                         help="stop S seconds after the last landmarks cloud (e.g. when a bag ends); counts from the "
@@ -244,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         options = MapOptions(out=args.out, landmarks_topic=args.landmarks, map_frame=args.map_frame,
                              tf_cache_s=args.tf_cache, tf_timeout_s=args.tf_timeout, queue_size=args.queue_size,
-                             duration_s=args.duration, idle_timeout_s=args.idle_timeout, max_range_m=args.max_range)
+                             duration_s=args.duration, idle_timeout_s=args.idle_timeout, max_range_m=args.max_range,
+                             inliers_only=args.inliers_only)
     except ConfigError as exc:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         return 2

@@ -74,10 +74,11 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
         "-p", "use_sim_time:=true", "-p", f"frontend:={frontend}", *(["-p", f"weights:={weights}"] if weights else []),
         "-p", f"trajectory_file:={trajectory}", *remaps,
     ]
+    # Receive times on the wall clock, as rosbag2 records (sim time is 0 until the first /clock).
     recorder_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_recorder", str(out / "outputs"), "--topics",
-                    *RECORDED_TOPICS, "--ros-args", "-p", "use_sim_time:=true"]
+                    *RECORDED_TOPICS]
     mapper_cmd = [sys.executable, "-m", "yolopoint_ros.ros.landmark_map", "--out", str(out / "map"), "--max-range",
-                  str(MAP_RANGE_M)]
+                  str(MAP_RANGE_M), "--inliers-only"]
     # Only the topics the node subscribes to, so waiting for their subscriber cannot hang on the others.
     player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
                   "--topics", *CAMERA_TOPICS, "--wait-for-subscribers"]
@@ -158,8 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default="urban", choices=("urban", "highway", "alongside"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--size", default="1241x376", help="image size WxH of the synthetic world")
-    parser.add_argument("--rate", type=float, default=0.5,
-                        help="bag playback rate (live mode; 0.5 lets a 2-core CPU process every frame)")
+    parser.add_argument("--rate", type=float, default=0.4,
+                        help="bag playback rate (live mode; 0.4 lets a 2-core CPU process every frame while the "
+                             "recorder and the map run beside the node)")
     parser.add_argument("--frontend", default=DEFAULT_FRONTEND, choices=FRONTENDS,
                         help=f"frontend of the VO (default {DEFAULT_FRONTEND})")
     parser.add_argument("--weights", default="", help="YOLOPoint checkpoint (default: the bundled one)")
