@@ -1,6 +1,6 @@
 """A camera mounted 1.2 m up and pitched 10° on a level robot whose base_link -> camera another process publishes
 (as robot_state_publisher): vo_node takes the mounting from TF and its odom -> base_link is the base's motion,
-level, not the camera's."""
+level, not the camera's. The same mounting given as parameters, with planar: true, gives an exactly level odom."""
 
 import subprocess
 import sys
@@ -42,7 +42,8 @@ PUBLISHER = textwrap.dedent(f"""
 
 @pytest.fixture(scope="module")
 def mounted_run(tmp_path_factory):
-    """(the base's ground truth in odom, the node's odometry poses, the node's log)."""
+    """The base's ground truth in odom, and per run (mounting from TF; from the parameters with planar: true) the
+    node's odometry poses and log."""
     folder = tmp_path_factory.mktemp("mounting")
     level_sequence, _ = synthetic_bag(folder / "level", FRAMES, 5)
     level = read_poses(level_sequence.parent.parent / "poses" / "00.txt")
@@ -62,28 +63,52 @@ def mounted_run(tmp_path_factory):
     while time.monotonic() < deadline and collector.node.count_publishers("/tf_static") == 0:
         time.sleep(0.1)  # the robot's TF is up before the node, as a launch file starts it
     assert publisher.poll() is None, "the TF publisher failed"
-    node = start_vo_node(folder / "node.log")
     try:
-        play_and_wait(bag, collector, FRAMES)
+        runs = {"tf": replay(bag, collector, folder / "tf.log")}
     finally:
-        code = stop(node)
         publisher.kill()
         publisher.wait(timeout=10)
+    try:
+        mount = ("camera_mount_xyz:=[0.0, 0.0, 1.2]", f"camera_mount_rpy:=[0.0, {float(PITCH_RAD)}, 0.0]")
+        runs["planar"] = replay(bag, collector, folder / "planar.log", "planar:=true", *mount)
+    finally:
         collector.close()
-    log = (folder / "node.log").read_text()
+    return truth, runs
+
+
+def replay(bag, collector: TopicCollector, log_path, *params: str) -> tuple[np.ndarray, str]:
+    """The node's odometry poses over the bag, and its log."""
+    before = collector.count(f"{NODE}/odometry")
+    node = start_vo_node(log_path, *params)
+    try:
+        play_and_wait(bag, collector, before + FRAMES)
+    finally:
+        code = stop(node)
+    log = log_path.read_text()
     assert code == 0, log[-3000:]
-    odometry = collector.messages()[f"{NODE}/odometry"]
+    odometry = collector.messages()[f"{NODE}/odometry"][before:]
     assert len(odometry) == FRAMES, log[-3000:]
-    return truth, np.array([pose_to_matrix(o.pose.pose) for o in odometry]), log
+    return np.array([pose_to_matrix(o.pose.pose) for o in odometry]), log
 
 
-def test_the_mounting_comes_from_the_robots_tf(mounted_run):
-    _, _, log = mounted_run
-    assert "camera mounting base_link -> camera_gray_left from TF" in log
+def test_the_mounting_comes_from_the_robots_tf_else_from_the_parameters(mounted_run):
+    _, runs = mounted_run
+    assert "camera mounting base_link -> camera_gray_left from TF" in runs["tf"][1]
+    assert "camera mounting base_link -> camera_gray_left from the camera_mount_* parameters: xyz [0.0, 0.0, 1.2]" \
+        in runs["planar"][1]
+
+
+def test_planar_odometry_is_exactly_level_and_follows_the_base(mounted_run):
+    truth, runs = mounted_run
+    estimate = runs["planar"][0]
+    assert np.all(estimate[:, 2, 3] == 0.0) and np.allclose(estimate[:, :3, 2], [0.0, 0.0, 1.0], atol=1e-12)
+    distance = np.sum(np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1))
+    assert np.linalg.norm(estimate[-1, :2, 3] - truth[-1, :2, 3]) < 0.015 * distance
 
 
 def test_odom_to_base_link_follows_the_base_and_stays_level(mounted_run):
-    truth, estimate, _ = mounted_run
+    truth, runs = mounted_run
+    estimate = runs["tf"][0]
     distance = np.sum(np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1))
     error = np.linalg.norm(estimate[:, :3, 3] - truth[:, :3, 3], axis=1)
     assert distance > 10.0
