@@ -39,7 +39,6 @@ from yolopoint_ros.ros.client import (
     Landmarks,
     detections_to_detection2d_array,
     detections_to_msg,
-    float_descriptors,
     keypoints_to_msg,
     landmarks_to_msg,
 )
@@ -397,21 +396,22 @@ class VoNode(Node):
     # --- output -----------------------------------------------------------------------------------------
     def _publish(self, msg: Image, image: np.ndarray, result: FrameResult, stamp_s: float) -> None:
         header = copy_header(msg.header)
-        self._decide_mount(self.get_parameter("base_frame").value, header)
+        base_frame = self.get_parameter("base_frame").value
+        self._decide_mount(base_frame, header)
         T_step, step_covariance = self._odometry.step(result.T_prev_cam, result.covariance)
         self._last_step_cam = result.T_prev_cam
         # The pose is on disk before any message announces the frame.
         if self._trajectory is not None:
             self._trajectory.write(camera_pose(self._odometry.T_odom_base, self._odometry.T_base_cam),
                                    result.stamp_s)
-        self._keypoints_pub.publish(keypoints_to_msg(Keypoints.from_features(result.features, result.track_ids),
-                                                     header))
+        keypoints = Keypoints.from_features(result.features, result.track_ids)
+        self._keypoints_pub.publish(keypoints_to_msg(keypoints, header))
         detections = Detections.from_boxes(result.boxes, result.dynamic_box_mask)
         self._detections_pub.publish(detections_to_msg(detections, header))
         self._detections_2d_pub.publish(detections_to_detection2d_array(detections, self._class_names, header))
         if self._landmarks_pub is not None:
-            self._landmarks_pub.publish(landmarks_to_msg(_landmarks(result), header))
-        self._publish_odometry(header, result, T_step, step_covariance, stamp_s)
+            self._landmarks_pub.publish(landmarks_to_msg(_landmarks(result, keypoints), header))
+        self._publish_odometry(header, base_frame, result, T_step, step_covariance, stamp_s)
         raw, compressed = (p.get_subscription_count() > 0 for p in (self._debug_pub, self._debug_compressed_pub))
         if raw or compressed:
             drawn = draw_debug_image(image, result, self._class_names, *self._previous_tracks)
@@ -421,9 +421,9 @@ class VoNode(Node):
                 self._debug_compressed_pub.publish(numpy_to_compressed(drawn, header))
         self._previous_tracks = (result.track_ids, result.features.keypoints_px)
 
-    def _publish_odometry(self, header: Header, result: FrameResult, T_step: np.ndarray,
+    def _publish_odometry(self, header: Header, base_frame: str, result: FrameResult, T_step: np.ndarray,
                           step_covariance: np.ndarray, stamp_s: float) -> None:
-        odom_frame, base_frame = self.get_parameter("odom_frame").value, self.get_parameter("base_frame").value
+        odom_frame = self.get_parameter("odom_frame").value
         T_odom_base = self._odometry.T_odom_base
         dt = stamp_s - self._last_stamp_s if self._last_stamp_s is not None else 0.0
 
@@ -475,9 +475,9 @@ class VoNode(Node):
         except TransformError:
             T_base_cam, source = self._mount_parameters, "the camera_mount_* parameters"
         self._odometry.T_base_cam, self._mount = T_base_cam, (base_frame, camera_frame, source != "TF")
-        xyz, rpy = T_base_cam[:3, 3], rotation_vector(T_base_cam[:3, :3])
+        xyz, rotvec = T_base_cam[:3, 3], rotation_vector(T_base_cam[:3, :3])
         self.get_logger().info(f"camera mounting {base_frame} -> {camera_frame} from {source}: "
-                               f"xyz {np.round(xyz, 4).tolist()} m, rotation vector {np.round(rpy, 4).tolist()} rad")
+                               f"xyz {np.round(xyz, 4).tolist()} m, rotation vector {np.round(rotvec, 4).tolist()} rad")
 
     def _publish_tf(self, header: Header, odom_frame: str, base_frame: str, T_odom_base: np.ndarray) -> None:
         """odom -> base on /tf at the image's stamp; base -> camera on /tf_static when the mounting is ours."""
@@ -583,11 +583,11 @@ class VoNode(Node):
             self._trajectory.close()
 
 
-def _landmarks(result: FrameResult) -> Landmarks:
-    """The static keypoints of this frame that have a stereo point."""
+def _landmarks(result: FrameResult, keypoints: Keypoints) -> Landmarks:
+    """The static keypoints of this frame (`keypoints`, as published) that have a stereo point."""
     triangulated = np.isfinite(result.points_cam).all(axis=1)
-    return Landmarks(result.points_cam[triangulated], result.track_ids[triangulated],
-                     result.inlier_mask[triangulated], float_descriptors(result.features)[triangulated])
+    return Landmarks(result.points_cam[triangulated], keypoints.track_ids[triangulated],
+                     result.inlier_mask[triangulated], keypoints.descriptors[triangulated])
 
 
 def _parse_args(argv: list[str]) -> argparse.Namespace:
@@ -597,7 +597,7 @@ def _parse_args(argv: list[str]) -> argparse.Namespace:
                     "left/camera_info, right/image_rect, right/camera_info (stereo) or image, camera_info (mono), "
                     "<image>/compressed with image_transport:=compressed; publishes ~/keypoints, ~/detections, "
                     "~/detections_2d, ~/landmarks (stereo), ~/odometry, ~/path, ~/debug_image, ~/class_names, "
-                    "/tf, /tf_static, /diagnostics; service ~/reset.",
+                    "/tf, /tf_static, /diagnostics; subscribes ~/set_pose; services ~/reset, ~/pause, ~/resume.",
         epilog="usage with ROS arguments:\n  vo_node --ros-args --params-file config/vo.yaml "
                "-r left/image_rect:=/cam/left/image_rect ...\n\nparameters:\n" + help_text())
     return parser.parse_args(argv)
