@@ -73,12 +73,20 @@ yolopoint_vo:
     min_inliers: 30
     # fewer matches/inliers than this gives state LOST
     lost_inliers: 8
-    # mono: essential matrix estimator, ransac or usac
+    # mono initialisation: essential matrix estimator, ransac or usac
     essential_method: "ransac"
-    # mono: essential matrix RANSAC threshold
+    # mono initialisation: essential matrix and homography RANSAC threshold
     essential_threshold_px: 1.0
-    # mono: essential matrix RANSAC confidence
+    # mono initialisation: essential matrix RANSAC confidence
     essential_confidence: 0.999
+    # mono: length given to the first initialisation's baseline (the map's scale; metric only if it is the true distance)
+    mono_initial_baseline_m: 1.0
+    # mono: parallax an initialisation and a new map point need
+    mono_min_parallax_deg: 1.0
+    # mono: points an initialisation must triangulate
+    mono_init_min_points: 50
+    # mono: PnP and triangulation reprojection threshold
+    mono_reprojection_px: 2.0
     # step used when LOST: constant_velocity or identity
     lost_motion: "constant_velocity"
     # step translation sigma at reference_inliers inliers

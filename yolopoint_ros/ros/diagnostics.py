@@ -30,6 +30,7 @@ class PipelineStats:
         self.restarts = 0  # the engine restarted, the odometry went on from its last pose (REP-105)
         self.paused_frames = 0  # frames that came while ~/pause held the pipeline
         self.lost = 0  # frames whose motion could not be estimated (the 1 Hz `state` shows only the last)
+        self.scale_restarts = 0  # mono: re-initialisations after a loss, each with a new scale
         self.last: FrameResult | None = None
         self._period_start = time.monotonic()
         self._period_frames = 0
@@ -38,6 +39,7 @@ class PipelineStats:
         self.latencies_ms.append((time.monotonic() - received_monotonic) * 1e3)
         self.processed += 1
         self.lost += result.state is TrackingState.LOST
+        self.scale_restarts += result.scale_restarted
         self._period_frames += 1
         self.last = result
 
@@ -67,6 +69,11 @@ class PipelineStats:
             "matches": str(last.num_matches) if last else "0",
             "inliers": str(last.num_inliers) if last else "0",
             "state": state.value if state else "waiting",
+            # Mono: tracking against an initialised map (false while initialising or lost), its points on the
+            # last frame, and how often the scale restarted.
+            "initialized": str(state in (TrackingState.OK, TrackingState.WEAK)).lower(),
+            "map_points": str(last.map_points) if last else "0",
+            "scale_restarts": str(self.scale_restarts),
         }
         if paused:
             level, message = DiagnosticStatus.WARN, "paused: call ~/resume to go on"

@@ -94,7 +94,8 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
 )
 
 VO_PARAMS: tuple[ParamSpec, ...] = (
-    _vo("mode", "stereo (left-right triangulation + PnP, metric) or mono (essential matrix, unit steps)",
+    _vo("mode", "stereo (left-right triangulation + PnP, metric) or mono (two-view initialisation, then PnP "
+        "against triangulated points: one scale, not metric)",
         choices=("stereo", "mono")),
     _vo("box_source", "boxes of the dynamic filter: model (the frontend's) or none (no filtering)",
         choices=("model", "none")),
@@ -113,9 +114,15 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("pnp_refine", "refine the PnP pose with Levenberg-Marquardt on its inliers"),
     _vo("min_inliers", "fewer inliers than this gives state WEAK (covariance inflated)", 6, 100000),
     _vo("lost_inliers", "fewer matches/inliers than this gives state LOST", 5, 100000),
-    _vo("essential_method", "mono: essential matrix estimator, ransac or usac", choices=("ransac", "usac")),
-    _vo("essential_threshold_px", "mono: essential matrix RANSAC threshold", 0.0, 20.0),
-    _vo("essential_confidence", "mono: essential matrix RANSAC confidence", 0.0, 1.0),
+    _vo("essential_method", "mono initialisation: essential matrix estimator, ransac or usac",
+        choices=("ransac", "usac")),
+    _vo("essential_threshold_px", "mono initialisation: essential matrix and homography RANSAC threshold", 0.0, 20.0),
+    _vo("essential_confidence", "mono initialisation: essential matrix RANSAC confidence", 0.0, 1.0),
+    _vo("mono_initial_baseline_m", "mono: length given to the first initialisation's baseline (the map's scale; "
+        "metric only if it is the true distance)", 0.0, 1.0e4),
+    _vo("mono_min_parallax_deg", "mono: parallax an initialisation and a new map point need", 0.0, 45.0),
+    _vo("mono_init_min_points", "mono: points an initialisation must triangulate", 20, 10000),
+    _vo("mono_reprojection_px", "mono: PnP and triangulation reprojection threshold", 0.0, 50.0),
     _vo("lost_motion", "step used when LOST: constant_velocity or identity",
         choices=("constant_velocity", "identity")),
     _vo("sigma_translation_m", "step translation sigma at reference_inliers inliers", 0.0, 1.0e3),

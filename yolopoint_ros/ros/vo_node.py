@@ -389,6 +389,9 @@ class VoNode(Node):
                 self._restart_locked()
                 return
             self._frame_index += 1
+            if result.scale_restarted:
+                self.get_logger().warning(f"mono VO re-initialised at {stamp_s:.3f} s after losing track: the scale "
+                                          "restarted (steps from here have a new, unknown scale)")
             self._publish(pending.left, left, result, stamp_s)
             self._last_stamp_s = stamp_s
         self._stats.frame_done(pending.received_monotonic, result)

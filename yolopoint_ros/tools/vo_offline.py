@@ -22,7 +22,7 @@ from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, FrameResult
 
 CSV_COLUMNS = ("frame", "stamp_s", "state", "frontend_ms", "filter_ms", "matching_ms", "pose_ms", "keypoints",
-               "dynamic_removed", "matches", "inliers")
+               "dynamic_removed", "matches", "inliers", "map_points", "scale_restarted")
 
 
 def kitti_frame(sequence: KittiSequence, i: int, stereo: bool = True) -> Frame:
@@ -60,10 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mode", choices=MODES, default="stereo")
     parser.add_argument("--boxes", choices=BOX_SOURCES, default="model",
                         help="dynamic-filter boxes: from the frontend, the sequence labels, or no filtering")
-    parser.add_argument("--scale", choices=SCALE_SOURCES, default="unit",
-                        help="mono scale: unit steps, or step lengths from the ground-truth poses")
+    parser.add_argument("--scale", choices=SCALE_SOURCES, default="map",
+                        help="mono scale: map (fixed at initialisation, first baseline of length 1), or step "
+                             "lengths from the ground-truth poses (the paper's protocol)")
     parser.add_argument("--frames", help="A:B, the frames to run (default: all)")
-    parser.add_argument("--timings", help="per-frame CSV: state, timings (ms), keypoints, matches, inliers")
+    parser.add_argument("--timings", help="per-frame CSV: state, timings (ms), keypoints, matches, inliers, "
+                        "map points and scale restarts (mono)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return parser
 
@@ -99,8 +101,8 @@ def run(args: argparse.Namespace) -> int:
                              parse_settings(args.yolopoint))
     config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale)
     vo = VisualOdometry(frontend, sequence.camera, config)
-    scale = {"stereo": "stereo baseline (metric)", "unit": "unit steps (no metric scale)",
-             "gt": "ground-truth step lengths"}[vo.scale_source]
+    scale = {"stereo": "stereo baseline (metric)", "gt": "ground-truth step lengths",
+             "map": "the map's, fixed at initialisation (first baseline 1, no metric scale)"}[vo.scale_source]
     print(f"vo_offline: frontend {frontend_name}{' (default)' if args.frontend is None else ''}, "
           f"weights {args.weights or ('bundled' if frontend_name == 'yolopoint' else '-')}, mode {args.mode}, "
           f"boxes {args.boxes}, scale source: {scale}, "
@@ -125,7 +127,8 @@ def _row(result: FrameResult) -> dict:
     return {"frame": result.index, "stamp_s": f"{result.stamp_s:.6f}", "state": result.state.value,
             **{f"{key}_ms": f"{timings[key]:.3f}" for key in ("frontend", "filter", "matching", "pose")},
             "keypoints": len(result.features), "dynamic_removed": len(result.dynamic_keypoints_px),
-            "matches": result.num_matches, "inliers": result.num_inliers}
+            "matches": result.num_matches, "inliers": result.num_inliers, "map_points": result.map_points,
+            "scale_restarted": int(result.scale_restarted)}
 
 
 def write_timings(path: str, rows: list[dict]) -> None:
@@ -142,7 +145,8 @@ def _print_summary(rows: list[dict], output: str) -> None:
                          for row in rows])
     print(f"vo_offline: {len(rows)} frames -> {Path(output)}; states "
           + ", ".join(f"{state} {count}" for state, count in sorted(states.items()))
-          + f"; per frame {np.median(total_ms):.1f} ms median, {np.percentile(total_ms, 95):.1f} ms p95")
+          + f"; per frame {np.median(total_ms):.1f} ms median, {np.percentile(total_ms, 95):.1f} ms p95"
+          + f"; mono scale restarts {sum(row['scale_restarted'] for row in rows)}")
 
 
 if __name__ == "__main__":

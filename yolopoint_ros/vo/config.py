@@ -11,14 +11,15 @@ from yolopoint_ros.errors import ConfigError
 MODES = ("stereo", "mono")
 BOX_SOURCES = ("model", "gt", "none")
 ESSENTIAL_METHODS = ("ransac", "usac")
-SCALE_SOURCES = ("unit", "gt")
+SCALE_SOURCES = ("map", "gt")
 
 
 @dataclass(frozen=True)
 class VOConfig:
     """Configuration of VisualOdometry. Units are pixels, metres, degrees unless a name says otherwise."""
 
-    # 'stereo': left-right triangulation + PnP (metric); 'mono': essential matrix (scale from scale_source).
+    # 'stereo': left-right triangulation + PnP (metric); 'mono': a two-view initialisation, then PnP against
+    # triangulated points (one scale per initialisation, from scale_source).
     mode: str = "stereo"
     # Where the dynamic filter's boxes come from: the frontend ('model'), Frame.gt_boxes ('gt'), or no
     # filtering ('none').
@@ -59,9 +60,19 @@ class VOConfig:
     essential_method: str = "ransac"
     essential_threshold_px: float = 1.0
     essential_confidence: float = 0.999
-    # Mono: 'unit' (every step has length 1, no metric scale) or 'gt' (the caller passes the ground-truth
-    # step length to process()).
-    scale_source: str = "unit"
+    # Mono: 'map' (the scale is fixed once, at initialisation: the first baseline has length
+    # mono_initial_baseline_m; metric only if that is the true distance) or 'gt' (each step's translation is
+    # scaled to the ground-truth step length the caller passes to process(): the paper's protocol).
+    scale_source: str = "map"
+    # Mono: length given to the first initialisation's baseline, m (0, 1e4] (a known first-step distance).
+    mono_initial_baseline_m: float = 1.0
+    # Mono: an initialisation needs this parallax (deg, (0, 45]) at its mono_init_min_points-th most parallax
+    # point, [20, 10000] of them triangulated; a new map point needs this parallax from its track's first view.
+    mono_min_parallax_deg: float = 1.0
+    mono_init_min_points: int = 50
+    # Mono: reprojection threshold of the PnP against map points and of new points in both views, px (0, 50]
+    # (looser than stereo's: a mono point's depth comes from a short baseline).
+    mono_reprojection_px: float = 2.0
     # On LOST: 'constant_velocity' repeats the last good step, 'identity' stands still.
     lost_motion: str = "constant_velocity"
     # Step covariance at reference_inliers inliers: sigma of translation (m, > 0) and rotation (deg, > 0);
@@ -109,6 +120,10 @@ class VOConfig:
         _range("lost_inliers", self.lost_inliers, 5, self.min_inliers)
         _range("essential_threshold_px", self.essential_threshold_px, 0.0, 20.0, low_open=True)
         _range("essential_confidence", self.essential_confidence, 0.0, 1.0, low_open=True, high_open=True)
+        _range("mono_initial_baseline_m", self.mono_initial_baseline_m, 0.0, 1.0e4, low_open=True)
+        _range("mono_min_parallax_deg", self.mono_min_parallax_deg, 0.0, 45.0, low_open=True)
+        _range("mono_init_min_points", self.mono_init_min_points, 20, 10000)
+        _range("mono_reprojection_px", self.mono_reprojection_px, 0.0, 50.0, low_open=True)
         _range("sigma_translation_m", self.sigma_translation_m, 0.0, 1.0e3, low_open=True)
         _range("sigma_rotation_deg", self.sigma_rotation_deg, 0.0, 180.0, low_open=True)
         _range("reference_inliers", self.reference_inliers, 1, 100000)

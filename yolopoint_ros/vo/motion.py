@@ -1,4 +1,4 @@
-"""Motion estimation: PnP RANSAC on stereo points, essential matrix (mono), and the step covariance."""
+"""Motion estimation: PnP RANSAC on 3D points (stereo's, or the mono map's), and the step covariance."""
 
 from __future__ import annotations
 
@@ -10,8 +10,6 @@ import numpy as np
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.geometry import invert_transform, rotation_vector
 from yolopoint_ros.vo.config import VOConfig
-
-_ESSENTIAL_METHODS = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC}
 
 
 @dataclass(frozen=True)
@@ -69,35 +67,6 @@ def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: 
     return MotionEstimate(T_prev_cam, inliers.astype(np.int64))
 
 
-def estimate_essential(keypoints_prev_px: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera,
-                       config: VOConfig) -> MotionEstimate | None:
-    """Up-to-scale step from 2D-2D matches: cv2.findEssentialMat + cv2.recoverPose (chirality check).
-
-    The translation of the returned T_prev_cam has unit length; the caller scales it.
-    """
-    if len(keypoints_prev_px) < 8:
-        return None
-    points_prev = np.ascontiguousarray(keypoints_prev_px, np.float64)
-    points_cur = np.ascontiguousarray(keypoints_cur_px, np.float64)
-    K = camera.K
-    try:
-        E, mask = cv2.findEssentialMat(points_prev, points_cur, K, _ESSENTIAL_METHODS[config.essential_method],
-                                       config.essential_confidence, config.essential_threshold_px)
-        if E is None or E.shape != (3, 3):
-            return None  # several solutions (degenerate motion) or none
-        _, R, t, pose_mask = cv2.recoverPose(E, points_prev, points_cur, K, mask=mask.copy())
-    except cv2.error:
-        return None
-    inliers = np.flatnonzero(pose_mask.reshape(-1) > 0)
-    T_cur_prev = np.eye(4)
-    T_cur_prev[:3, :3] = R
-    T_cur_prev[:3, 3] = t.reshape(3) / max(float(np.linalg.norm(t)), 1e-12)
-    T_prev_cam = invert_transform(T_cur_prev)
-    if not np.all(np.isfinite(T_prev_cam)):
-        return None
-    return MotionEstimate(T_prev_cam, inliers.astype(np.int64))
-
-
 def step_covariance(num_inliers: int, config: VOConfig) -> np.ndarray:
     """6×6 diagonal covariance (x, y, z m², rot_x, rot_y, rot_z rad²) of an estimated step.
 
@@ -106,6 +75,13 @@ def step_covariance(num_inliers: int, config: VOConfig) -> np.ndarray:
     """
     scale = config.reference_inliers / max(num_inliers, 1)
     return np.diag(_reference_variances(config) * scale)
+
+
+def unknown_scale_covariance(T_step: np.ndarray) -> np.ndarray:
+    """6×6 covariance a mono step adds because its metric scale is unknown: the translation is uncertain by its
+    own length along every axis (sigma = |t|), the rotation is not affected."""
+    variance = float(np.dot(T_step[:3, 3], T_step[:3, 3]))
+    return np.diag([variance] * 3 + [0.0] * 3)
 
 
 def lost_step_covariance(T_guess: np.ndarray, config: VOConfig) -> np.ndarray:

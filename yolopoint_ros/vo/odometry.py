@@ -1,4 +1,4 @@
-"""VisualOdometry: frame-to-frame VO (detect, dynamic filter, match, stereo PnP or mono essential)."""
+"""VisualOdometry: frame-to-frame VO (detect, dynamic filter, match, stereo PnP or mono map PnP)."""
 
 from __future__ import annotations
 
@@ -13,15 +13,17 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
+from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 from yolopoint_ros.vo.matching import Matches, match_features
+from yolopoint_ros.vo.mono_map import MonoMap
 from yolopoint_ros.vo.motion import (
     MotionEstimate,
-    estimate_essential,
     estimate_pnp,
     lost_step_covariance,
     step_covariance,
+    unknown_scale_covariance,
 )
 from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, triangulate_rectified
 from yolopoint_ros.vo.tracks import TrackIdAssigner
@@ -47,7 +49,8 @@ class _Filtered:
 
 
 class VisualOdometry:
-    """Frame-to-frame visual odometry, as in the YOLOPoint paper: no bundle adjustment, no loop closure.
+    """Visual odometry, as in the YOLOPoint paper: no bundle adjustment, no loop closure. Stereo is frame to
+    frame; mono tracks the points it triangulated (MonoMap), so its scale holds from one initialisation on.
 
     `process` is called once per frame in time order; T_world_cam accumulates the steps from the first
     frame (the world frame) until `reset`.
@@ -63,6 +66,7 @@ class VisualOdometry:
                 f"{camera.baseline_m} m: give the right camera's projection (P1 / right camera_info) or use mode='mono'"
             )
         self._tracks = TrackIdAssigner()
+        self._mono = MonoMap(camera, self.config) if self.config.mode == "mono" else None
         self.reset()
 
     def reset(self) -> None:
@@ -70,10 +74,12 @@ class VisualOdometry:
         self._T_world_cam = np.eye(4)
         self._last_good_step = np.eye(4)
         self._previous: _Tracked | None = None
+        if self._mono is not None:
+            self._mono.reset()
 
     @property
     def scale_source(self) -> str:
-        """Where the translation scale comes from: 'stereo' (metric), or the mono scale_source."""
+        """Where the translation scale comes from: 'stereo' (metric), or the mono scale_source ('map', 'gt')."""
         return "stereo" if self.config.mode == "stereo" else self.config.scale_source
 
     def process(self, frame: Frame, gt_step_length_m: float | None = None) -> FrameResult:
@@ -84,7 +90,8 @@ class VisualOdometry:
         """
         stereo = self.config.mode == "stereo"
         self._check_frame(frame, stereo)
-        step_length_m = 1.0 if stereo else self._mono_step_length(gt_step_length_m)
+        if not stereo:
+            self._check_step_length(gt_step_length_m)
         timings: dict[str, float] = {}
 
         start = time.perf_counter()
@@ -110,7 +117,12 @@ class VisualOdometry:
         timings["matching"] = _elapsed_ms(start)
 
         start = time.perf_counter()
-        state, step, inlier_keypoints = self._estimate_step(left, temporal, step_length_m)
+        if self._mono is not None:
+            state, step, inlier_keypoints, points_cam, scale_restarted = self._mono_step(left, temporal,
+                                                                                         gt_step_length_m)
+        else:
+            state, step, inlier_keypoints = self._estimate_step(left, temporal)
+            scale_restarted = False
         timings["pose"] = _elapsed_ms(start)
         num_inliers = len(inlier_keypoints)
         inlier_mask = np.zeros(len(left), bool)
@@ -126,13 +138,16 @@ class VisualOdometry:
         else:  # the first frame's identity step is exact by definition: give it the reference covariance
             covariance = step_covariance(self.config.reference_inliers if state is TrackingState.INITIALIZING
                                          else num_inliers, self.config)
+            if self.scale_source == "map":
+                covariance += unknown_scale_covariance(step)
         return FrameResult(
             stamp_s=frame.stamp_s, index=frame.index, T_world_cam=self._T_world_cam.copy(), T_prev_cam=step,
             state=state, features=filtered.left, track_ids=track_ids,
             dynamic_keypoints_px=filtered.dynamic_keypoints_px,
             boxes=filtered.boxes, dynamic_box_mask=filtered.dynamic_box_mask, num_matches=len(temporal),
             num_inliers=num_inliers, covariance=covariance, points_cam=points_cam, inlier_mask=inlier_mask,
-            timings_ms=timings,
+            timings_ms=timings, map_points=int(np.isfinite(points_cam[:, 0]).sum()) if not stereo else 0,
+            scale_restarted=scale_restarted,
         )
 
     def _check_frame(self, frame: Frame, stereo: bool) -> None:
@@ -212,44 +227,53 @@ class VisualOdometry:
         points_cam[pairs.index_a[usable][near]] = points[near]
         return points_cam
 
-    def _estimate_step(self, left: Features, temporal: Matches,
-                       mono_step_length_m: float) -> tuple[TrackingState, np.ndarray, np.ndarray]:
-        """(state, T_prev_cam, the indices of `left` keypoints that are the estimate's inliers) of this
+    def _estimate_step(self, left: Features, temporal: Matches) -> tuple[TrackingState, np.ndarray, np.ndarray]:
+        """(state, T_prev_cam, the indices of `left` keypoints that are the estimate's inliers) of this stereo
         frame; a LOST step is the configured guess."""
         no_inliers = np.zeros(0, np.int64)
         if self._previous is None:
             return TrackingState.INITIALIZING, np.eye(4), no_inliers
         config = self.config
         estimate: MotionEstimate | None = None
-        used = temporal.index_b  # the current keypoints of the correspondences given to the estimator
-        if config.mode == "stereo":
-            points_prev = self._previous.points_cam[temporal.index_a]
-            has_depth = np.isfinite(points_prev).all(axis=1)
-            used = temporal.index_b[has_depth]
-            if has_depth.sum() >= config.lost_inliers:
-                estimate = estimate_pnp(points_prev[has_depth], left.keypoints_px[used], self.camera, config)
-        elif len(temporal) >= config.lost_inliers:
-            estimate = estimate_essential(self._previous.features.keypoints_px[temporal.index_a],
-                                          left.keypoints_px[used], self.camera, config)
-            if estimate is not None:
-                estimate = MotionEstimate(_scaled(estimate.T_prev_cam, mono_step_length_m), estimate.inliers)
+        points_prev = self._previous.points_cam[temporal.index_a]
+        has_depth = np.isfinite(points_prev).all(axis=1)
+        used = temporal.index_b[has_depth]  # the current keypoints of the correspondences given to PnP
+        if has_depth.sum() >= config.lost_inliers:
+            estimate = estimate_pnp(points_prev[has_depth], left.keypoints_px[used], self.camera, config)
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
-            guess = self._last_good_step if config.lost_motion == "constant_velocity" else np.eye(4)
-            return TrackingState.LOST, guess.copy(), inliers
+            return TrackingState.LOST, self._lost_guess(), inliers
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
         return state, estimate.T_prev_cam, inliers
 
-    def _mono_step_length(self, gt_step_length_m: float | None) -> float:
-        """Length of this frame's mono step: 1 for scale_source 'unit', else the given ground truth."""
-        if self.config.scale_source == "unit":
-            return 1.0
+    def _mono_step(self, left: Features, temporal: Matches, gt_step_length_m: float | None
+                   ) -> tuple[TrackingState, np.ndarray, np.ndarray, np.ndarray, bool]:
+        """(state, T_prev_cam, inlier keypoints, points in the current camera frame, scale restarted) of a
+        mono frame, from the map; with scale_source 'gt' the step is rescaled to the ground-truth length."""
+        assert self._mono is not None
+        mono = self._mono.step(left, temporal)
+        step = mono.T_prev_cam
+        if mono.state is TrackingState.LOST:
+            step = self._lost_guess()
+        elif self.config.scale_source == "gt":
+            length = float(np.linalg.norm(step[:3, 3]))
+            step = _scaled(step, gt_step_length_m / length if length > 0 else 0.0)
+        T_cam_map = invert_transform(self._mono.T_map_cam)
+        points_cam = mono.points_map @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
+        return mono.state, step, mono.inliers, points_cam, mono.scale_restarted
+
+    def _lost_guess(self) -> np.ndarray:
+        return (self._last_good_step if self.config.lost_motion == "constant_velocity" else np.eye(4)).copy()
+
+    def _check_step_length(self, gt_step_length_m: float | None) -> None:
+        """Mono with scale_source 'gt' needs the ground-truth length of every step."""
+        if self.config.scale_source != "gt":
+            return
         if gt_step_length_m is None or not np.isfinite(gt_step_length_m) or gt_step_length_m < 0:
             raise InputError(
                 f"mono VO with scale_source='gt' needs gt_step_length_m >= 0 for every frame, got "
-                f"{gt_step_length_m}: pass the ground-truth step length or use scale_source='unit'"
+                f"{gt_step_length_m}: pass the ground-truth step length or use scale_source='map'"
             )
-        return float(gt_step_length_m)
 
 
 def _scaled(T_prev_cam: np.ndarray, length_m: float) -> np.ndarray:

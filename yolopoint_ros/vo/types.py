@@ -11,7 +11,7 @@ from yolopoint_ros.features.base import Features
 
 
 class TrackingState(enum.Enum):
-    INITIALIZING = "initializing"  # first frame after start or reset: pose is the origin
+    INITIALIZING = "initializing"  # first frame after start or reset (mono: until the two-view initialisation)
     OK = "ok"
     WEAK = "weak"  # few inliers: pose kept, covariance inflated
     LOST = "lost"  # motion could not be estimated: constant-velocity guess, re-initialising
@@ -52,3 +52,5 @@ class FrameResult:
     points_cam: np.ndarray  # N×3 per static keypoint, triangulated this frame (camera frame, m); NaN rows: none
     inlier_mask: np.ndarray  # bool per static keypoint: an inlier of this frame's pose (False when LOST)
     timings_ms: dict[str, float] = field(default_factory=dict)  # frontend, filter, matching, pose
+    map_points: int = 0  # mono: map points on this frame's keypoints (0 in stereo: no map)
+    scale_restarted: bool = False  # mono: this frame re-initialised after a loss, with a new scale

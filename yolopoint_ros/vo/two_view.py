@@ -1,0 +1,152 @@
+"""Two-view geometry of mono VO: triangulation, and the initialiser that picks an essential matrix or a
+homography (as ORB-SLAM's does) and accepts a motion only with enough parallax."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from yolopoint_ros.camera import Camera
+from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.vo.config import VOConfig
+
+_ESSENTIAL_METHODS = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC}
+# ORB-SLAM's model scores: chi-square at 95 % for 1 (a point-to-line distance) and 2 (a point transfer) dofs.
+_CHI2_LINE = 3.841
+_CHI2_POINT = 5.991
+# A homography explaining this share of the score or more means a plane or no parallax (ORB-SLAM: 0.40–0.45).
+_HOMOGRAPHY_SCORE_RATIO = 0.45
+# The best motion hypothesis must triangulate this many times more good points than the second best.
+_AMBIGUITY_RATIO = 0.75
+
+
+@dataclass(frozen=True)
+class TwoViewInit:
+    """An initial motion: T_ref_cur (pose of the current camera in the reference camera frame, translation of
+    unit length), the matches' points in the reference frame (N×3, NaN rows: not triangulated), the model."""
+
+    T_ref_cur: np.ndarray
+    points_ref: np.ndarray
+    model: str  # 'essential' or 'homography'
+    parallax_deg: float
+
+
+def normalized(keypoints_px: np.ndarray, camera: Camera) -> np.ndarray:
+    """N×2 pixels -> N×2 normalised image coordinates (x/z, y/z)."""
+    return np.stack([(keypoints_px[:, 0] - camera.cx) / camera.fx, (keypoints_px[:, 1] - camera.cy) / camera.fy],
+                    axis=1).astype(np.float64)
+
+
+def triangulate(P_a: np.ndarray, P_b: np.ndarray, x_a: np.ndarray, x_b: np.ndarray) -> np.ndarray:
+    """N×3 world points from two views by linear triangulation (the DLT rows, solved in least squares for the
+    inhomogeneous point). P_a, P_b: 3×4 or N×3×4 cam_from_world [R|t]; x_a, x_b: N×2 normalised coordinates.
+    Points without a solution (parallel rays) come back non-finite."""
+    P_a, P_b = np.broadcast_to(P_a, (len(x_a), 3, 4)), np.broadcast_to(P_b, (len(x_b), 3, 4))
+    rows = [x_a[:, :1] * P_a[:, 2] - P_a[:, 0], x_a[:, 1:] * P_a[:, 2] - P_a[:, 1],
+            x_b[:, :1] * P_b[:, 2] - P_b[:, 0], x_b[:, 1:] * P_b[:, 2] - P_b[:, 1]]
+    A = np.stack(rows, axis=1)
+    normal = np.einsum("nki,nkj->nij", A[:, :, :3], A[:, :, :3])
+    right = -np.einsum("nki,nk->ni", A[:, :, :3], A[:, :, 3])
+    singular = np.abs(np.linalg.det(normal)) < 1e-15
+    normal[singular] = np.eye(3)
+    points = np.linalg.solve(normal, right[:, :, None])[:, :, 0]
+    points[singular] = np.nan
+    return points
+
+
+def check_points(points: np.ndarray, P_a: np.ndarray, P_b: np.ndarray, x_a: np.ndarray, x_b: np.ndarray,
+                 max_error_px: float, fx: float) -> tuple[np.ndarray, np.ndarray]:
+    """(good, parallax_deg) per point: finite, in front of both cameras, reprojected within max_error_px in both."""
+    good = np.isfinite(points).all(axis=1)
+    centres = []
+    for P, x in ((P_a, x_a), (P_b, x_b)):
+        P = np.broadcast_to(P, (len(points), 3, 4))
+        in_cam = np.einsum("nij,nj->ni", P[:, :, :3], np.nan_to_num(points)) + P[:, :, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            error_px = np.linalg.norm(in_cam[:, :2] / in_cam[:, 2:] - x, axis=1) * fx
+        good &= (in_cam[:, 2] > 0) & (error_px <= max_error_px)
+        centres.append(-np.einsum("nji,nj->ni", P[:, :, :3], P[:, :, 3]))  # -R^T t
+    rays = [np.nan_to_num(points) - centre for centre in centres]
+    cosine = np.einsum("ni,ni->n", *rays) / np.maximum(np.linalg.norm(rays[0], axis=1)
+                                                       * np.linalg.norm(rays[1], axis=1), 1e-12)
+    return good, np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+
+
+def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera,
+                        config: VOConfig) -> TwoViewInit | None:
+    """The motion between a reference frame and the current one from their matches, or None when the two
+    views do not fix it: too few matches, too little parallax (a standstill, a pure rotation), or two motions
+    that explain the matches about equally well (a plane seen from too close a viewpoint)."""
+    min_points = config.mono_init_min_points
+    if len(keypoints_ref_px) < max(min_points, 8):
+        return None
+    ref = np.ascontiguousarray(keypoints_ref_px, np.float64)
+    cur = np.ascontiguousarray(keypoints_cur_px, np.float64)
+    sigma = config.essential_threshold_px
+    try:
+        H, _ = cv2.findHomography(ref, cur, cv2.RANSAC, np.sqrt(_CHI2_POINT) * sigma)
+        E, _ = cv2.findEssentialMat(ref, cur, camera.K, _ESSENTIAL_METHODS[config.essential_method],
+                                    config.essential_confidence, sigma)
+    except cv2.error:
+        return None
+    if H is None or E is None or E.shape != (3, 3):
+        return None
+    score_h = _homography_score(H, ref, cur, sigma)
+    score_e = _essential_score(E, camera.K, ref, cur, sigma)
+    model = "homography" if score_h / max(score_h + score_e, 1e-12) > _HOMOGRAPHY_SCORE_RATIO else "essential"
+    if model == "homography":
+        _, rotations, translations, _ = cv2.decomposeHomographyMat(H, camera.K)
+        motions = list(zip(rotations, translations, strict=True))
+    else:
+        R_a, R_b, t = cv2.decomposeEssentialMat(E)
+        motions = [(R, s * t) for R in (R_a, R_b) for s in (1.0, -1.0)]
+    x_ref, x_cur = normalized(ref, camera), normalized(cur, camera)
+    P_ref = np.hstack([np.eye(3), np.zeros((3, 1))])
+    tried = []
+    for R, t in motions:
+        norm = float(np.linalg.norm(t))
+        if norm < 1e-9:
+            continue
+        P_cur = np.hstack([R, t.reshape(3, 1) / norm])
+        points = triangulate(P_ref, P_cur, x_ref, x_cur)
+        good, parallax = check_points(points, P_ref, P_cur, x_ref, x_cur, 2.0 * sigma, camera.fx)
+        tried.append((int(good.sum()), P_cur, points, good, parallax))
+    if not tried:
+        return None
+    tried.sort(key=lambda entry: -entry[0])
+    num_good, P_cur, points, good, parallax = tried[0]
+    if num_good < min_points or (len(tried) > 1 and tried[1][0] > _AMBIGUITY_RATIO * num_good):
+        return None
+    # ORB-SLAM's test: the min_points-th largest parallax of the good points is large enough.
+    parallax_deg = float(np.sort(parallax[good])[::-1][min_points - 1])
+    if parallax_deg < config.mono_min_parallax_deg:
+        return None
+    T_cur_ref = np.eye(4)
+    T_cur_ref[:3, :] = P_cur
+    points_ref = np.where(good[:, None], points, np.nan)
+    return TwoViewInit(invert_transform(T_cur_ref), points_ref, model, parallax_deg)
+
+
+def _homography_score(H: np.ndarray, ref: np.ndarray, cur: np.ndarray, sigma: float) -> float:
+    """ORB-SLAM's CheckHomography: symmetric transfer errors, each truncated at the chi-square bound."""
+    score = 0.0
+    for M, a, b in ((H, ref, cur), (np.linalg.inv(H), cur, ref)):
+        transferred = cv2.perspectiveTransform(a.reshape(-1, 1, 2), M).reshape(-1, 2)
+        chi2 = np.sum((transferred - b) ** 2, axis=1) / sigma**2
+        score += float(np.sum(np.where(chi2 < _CHI2_POINT, _CHI2_POINT - chi2, 0.0)))
+    return score
+
+
+def _essential_score(E: np.ndarray, K: np.ndarray, ref: np.ndarray, cur: np.ndarray, sigma: float) -> float:
+    """ORB-SLAM's CheckFundamental: point-to-epipolar-line distances in both images, scored like the homography's."""
+    K_inv = np.linalg.inv(K)
+    F = K_inv.T @ E @ K_inv
+    score = 0.0
+    for M, a, b in ((F, ref, cur), (F.T, cur, ref)):
+        a_h, b_h = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
+        lines = a_h @ M.T
+        chi2 = np.sum(b_h * lines, axis=1) ** 2 / np.maximum(lines[:, 0] ** 2 + lines[:, 1] ** 2, 1e-12) / sigma**2
+        score += float(np.sum(np.where(chi2 < _CHI2_LINE, _CHI2_POINT - chi2, 0.0)))
+    return score
