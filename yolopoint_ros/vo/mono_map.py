@@ -12,22 +12,29 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.features.base import Features
 from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.config import VOConfig
-from yolopoint_ros.vo.matching import Matches, match_features
+from yolopoint_ros.vo.matching import Matches, match_features, mutual_nearest_pairs, pair_distances
 from yolopoint_ros.vo.motion import estimate_pnp
+from yolopoint_ros.vo.stereo import expand_runs
 from yolopoint_ros.vo.two_view import check_points, initialize_two_view, normalized, triangulate
 from yolopoint_ros.vo.types import TrackingState
+
+# An unseen map point is looked for this many frames after its keypoint was last matched, within this many
+# reprojection thresholds of its projection.
+_UNSEEN_FRAMES = 5
+_SEARCH_RADIUS_PX_PER_THRESHOLD = 2.0
 
 
 @dataclass(frozen=True)
 class MonoStep:
     """One mono frame: state, T_prev_cam in the map's scale, the current keypoints that are inliers of the
-    pose, the map points of the current keypoints (N×3, map frame, NaN rows: none), and whether this frame
-    started a new scale (an initialisation after a loss)."""
+    pose, the map points of the current keypoints (N×3, map frame, NaN rows: none), their track ids, and
+    whether this frame started a new scale (an initialisation after a loss)."""
 
     state: TrackingState
     T_prev_cam: np.ndarray
     inliers: np.ndarray
     points_map: np.ndarray
+    track_ids: np.ndarray  # the frame's track ids, with those of map points found again by projection
     scale_restarted: bool
 
 
@@ -42,33 +49,67 @@ class _Keyframe:
 
 @dataclass
 class _Tracks:
-    """Per keypoint of a frame: its map point (NaN: none) and the parallax it was triangulated with, and the
-    first observation of its track (normalised coordinates and that frame's 3×4 cam_from_map; NaN: none)."""
+    """Per keypoint: its map point (map frame, NaN: none), and the first observation of its track
+    (normalised coordinates and that frame's 3×4 cam_from_map; NaN: none)."""
 
     points: np.ndarray
-    parallax: np.ndarray
     first_x: np.ndarray
     first_P: np.ndarray
 
     @staticmethod
     def empty(count: int) -> _Tracks:
-        return _Tracks(np.full((count, 3), np.nan), np.full(count, np.nan), np.full((count, 2), np.nan),
-                       np.full((count, 3, 4), np.nan))
+        return _Tracks(np.full((count, 3), np.nan), np.full((count, 2), np.nan), np.full((count, 3, 4), np.nan))
 
     def carried(self, temporal: Matches, count: int) -> _Tracks:
         """This state moved onto the `count` keypoints of the next frame that `temporal` matches."""
         tracks = _Tracks.empty(count)
         if len(temporal) and len(self.points):
-            for name in ("points", "parallax", "first_x", "first_P"):
-                getattr(tracks, name)[temporal.index_b] = getattr(self, name)[temporal.index_a]
+            self.move(temporal.index_a, tracks, temporal.index_b)
         return tracks
+
+    def move(self, index: np.ndarray, target: _Tracks, target_index: np.ndarray) -> None:
+        target.points[target_index] = self.points[index]
+        target.first_x[target_index] = self.first_x[index]
+        target.first_P[target_index] = self.first_P[index]
+
+    def subset(self, index: np.ndarray) -> _Tracks:
+        return _Tracks(self.points[index], self.first_x[index], self.first_P[index])
+
+
+@dataclass
+class _Unseen:
+    """Map points whose keypoint was not matched in the following frame (not detected, or no mutual match):
+    kept a few frames with their descriptor and track id, to be found again by projection."""
+
+    tracks: _Tracks
+    descriptors: Features  # the last keypoints that saw them (their descriptors are what is compared)
+    track_ids: np.ndarray
+    last_seen: np.ndarray  # frame counter
+
+    @staticmethod
+    def empty(features: Features) -> _Unseen:
+        none = np.zeros(0, np.int64)
+        return _Unseen(_Tracks.empty(0), features.subset(none), none, none)
+
+    def joined(self, other: _Unseen, frame: int) -> _Unseen:
+        """Both sets, without those unseen for more than _UNSEEN_FRAMES frames."""
+        keep = np.r_[self.last_seen, other.last_seen] >= frame - _UNSEEN_FRAMES
+        a, b = self.descriptors, other.descriptors
+        descriptors = Features(np.r_[a.keypoints_px, b.keypoints_px][keep], np.r_[a.scores, b.scores][keep],
+                               np.concatenate([a.descriptors, b.descriptors])[keep], a.boxes, a.binary)
+        tracks = _Tracks(*(np.concatenate([x, y])[keep] for x, y in
+                           ((self.tracks.points, other.tracks.points), (self.tracks.first_x, other.tracks.first_x),
+                            (self.tracks.first_P, other.tracks.first_P))))
+        return _Unseen(tracks, descriptors, np.r_[self.track_ids, other.track_ids][keep],
+                       np.r_[self.last_seen, other.last_seen][keep])
 
 
 class MonoMap:
     """Map points kept per tracked keypoint, in the frame of the first camera (the map frame) at the scale of
     the first initialisation (config.mono_initial_baseline_m per baseline).
 
-    `step` takes each frame's rectified static keypoints and their matches with the previous frame's.
+    `step` takes each frame's rectified static keypoints, their matches with the previous frame's keypoints
+    and their track ids.
     """
 
     def __init__(self, camera: Camera, config: VOConfig):
@@ -83,6 +124,8 @@ class MonoMap:
         self._last_step = np.eye(4)
         self._keyframe: _Keyframe | None = None
         self._tracks = _Tracks.empty(0)
+        self._previous: tuple[Features, np.ndarray] | None = None  # the last frame's keypoints and track ids
+        self._unseen: _Unseen | None = None
         self.initialized = False
         self._ever_initialized = False
         self._frames = 0
@@ -92,13 +135,14 @@ class MonoMap:
         """Pose of the last frame's camera in the map frame (the map's scale)."""
         return self._T_map_cam
 
-    def step(self, features: Features, temporal: Matches) -> MonoStep:
-        """Track the current frame (rectified keypoints `features`, `temporal` from the previous frame's)."""
+    def step(self, features: Features, temporal: Matches, track_ids: np.ndarray) -> MonoStep:
+        """Track the current frame; `track_ids` of the keypoints may change where a map point is found again."""
         self._frames += 1
         x_cur = normalized(features.keypoints_px, self.camera)
         tracks = self._tracks.carried(temporal, len(features))
         if not self.initialized:
-            return self._initialize(features, x_cur, tracks)
+            return self._initialize(features, x_cur, track_ids)
+        unseen = self._unseen_points(temporal)
         known = np.flatnonzero(np.isfinite(tracks.points[:, 0]))
         estimate = None
         if len(known) >= self.config.lost_inliers:
@@ -106,22 +150,72 @@ class MonoMap:
             points_prev = tracks.points[known] @ T_prev_map[:3, :3].T + T_prev_map[:3, 3]
             estimate = estimate_pnp(points_prev, features.keypoints_px[known], self.camera, self.config)
         if estimate is None or estimate.num_inliers < self.config.lost_inliers:
-            return self._lose(features)
+            return self._lose(features, track_ids)
         T_map_cur = self._T_map_cam @ estimate.T_prev_cam
         P_cur = invert_transform(T_map_cur)[:3, :]
         inliers = known[estimate.inliers]
         outliers = np.setdiff1d(known, inliers)
         # A point that stops fitting is dropped; its track restarts from here (it may now follow another point).
-        tracks.points[outliers], tracks.parallax[outliers] = np.nan, np.nan
+        tracks.points[outliers] = np.nan
         tracks.first_x[outliers], tracks.first_P[outliers] = x_cur[outliers], P_cur
+        track_ids = self._find_unseen(unseen, features, tracks, track_ids, P_cur)
         self._triangulate(tracks, x_cur, P_cur)
         state = TrackingState.OK if estimate.num_inliers >= self.config.min_inliers else TrackingState.WEAK
-        return self._advance(state, T_map_cur, inliers, tracks, False)
+        return self._advance(state, T_map_cur, inliers, tracks, features, track_ids, False)
+
+    def _unseen_points(self, temporal: Matches) -> _Unseen | None:
+        """The previous frame's map points that the current frame did not match, added to the unseen ones."""
+        if self._previous is None:
+            return None
+        features, track_ids = self._previous
+        lost = np.isfinite(self._tracks.points[:, 0])
+        lost[temporal.index_a] = False
+        index = np.flatnonzero(lost)
+        newly = _Unseen(self._tracks.subset(index), features.subset(index), track_ids[index],
+                        np.full(len(index), self._frames - 1))
+        return newly if self._unseen is None else self._unseen.joined(newly, self._frames)
+
+    def _find_unseen(self, unseen: _Unseen | None, features: Features, tracks: _Tracks, track_ids: np.ndarray,
+                     P_cur: np.ndarray) -> np.ndarray:
+        """Unseen map points projected with the current pose onto keypoints without a point, within the search
+        radius and the descriptor distance (mutual best): they get their point and track id back."""
+        self._unseen = unseen
+        free = np.flatnonzero(np.isnan(tracks.points[:, 0]))
+        if unseen is None or not len(unseen.track_ids) or not len(free):
+            return track_ids
+        in_cam = unseen.tracks.points @ P_cur[:, :3].T + P_cur[:, 3]
+        in_front = in_cam[:, 2] > 0
+        projected = self.camera.project(np.where(in_front[:, None], in_cam, np.nan))
+        radius = _SEARCH_RADIUS_PX_PER_THRESHOLD * self.config.mono_reprojection_px
+        free_px = features.keypoints_px[free]
+        order = np.argsort(free_px[:, 0], kind="stable")
+        low = np.searchsorted(free_px[order, 0], projected[:, 0] - radius, side="left")
+        high = np.searchsorted(free_px[order, 0], projected[:, 0] + radius, side="right")
+        low[~in_front], high[~in_front] = 0, 0
+        index_unseen, position = expand_runs(low, high)
+        index_free = order[position]
+        near = np.abs(free_px[index_free, 1] - projected[index_unseen, 1]) <= radius
+        index_unseen, index_free = index_unseen[near], index_free[near]
+        distances = pair_distances(unseen.descriptors, features.subset(free), index_unseen, index_free)
+        config = self.config
+        found = mutual_nearest_pairs(index_unseen, index_free,
+                                     distances, config.max_hamming_distance if features.binary
+                                     else config.max_l2_distance)
+        if not len(found):
+            return track_ids
+        current = free[found.index_b]
+        unseen.tracks.move(found.index_a, tracks, current)
+        track_ids = track_ids.copy()
+        track_ids[current] = unseen.track_ids[found.index_a]
+        keep = np.ones(len(unseen.track_ids), bool)
+        keep[found.index_a] = False
+        self._unseen = _Unseen(unseen.tracks.subset(keep), unseen.descriptors.subset(keep), unseen.track_ids[keep],
+                               unseen.last_seen[keep])
+        return track_ids
 
     def _triangulate(self, tracks: _Tracks, x_cur: np.ndarray, P_cur: np.ndarray) -> None:
-        """Triangulate every track from its first observation and this one where the parallax is enough, and
-        where it is more than its point had (a longer baseline gives a better depth); tracks seen for the
-        first time start here."""
+        """(Re-)triangulate every track from its first observation and this one where the parallax is enough
+        (the longest baseline gives the best depth); tracks seen for the first time start here."""
         new = np.isnan(tracks.first_x[:, 0])
         tracks.first_x[new], tracks.first_P[new] = x_cur[new], P_cur
         candidates = np.flatnonzero(~new)
@@ -131,22 +225,21 @@ class MonoMap:
         good, angle = check_points(triangulated, tracks.first_P[candidates], P_cur, tracks.first_x[candidates],
                                    x_cur[candidates], self.config.pnp_reprojection_px, self.camera.fx)
         enough = angle >= self.config.mono_min_parallax_deg
-        better = good & enough
-        tracks.points[candidates[better]] = triangulated[better]
-        tracks.parallax[candidates[better]] = angle[better]
+        tracks.points[candidates[good & enough]] = triangulated[good & enough]
         # Enough parallax but no fit, and no point: the track changed point on the way, it starts again here.
         mismatched = candidates[~good & enough & np.isnan(tracks.points[candidates, 0])]
         tracks.first_x[mismatched], tracks.first_P[mismatched] = x_cur[mismatched], P_cur
 
-    def _initialize(self, features: Features, x_cur: np.ndarray, tracks: _Tracks) -> MonoStep:
+    def _initialize(self, features: Features, x_cur: np.ndarray, track_ids: np.ndarray) -> MonoStep:
         """Before the first or after a lost frame: try the two-view initialisation against the keyframe."""
         guessing = self._ever_initialized  # after a loss the pose goes on by constant velocity
         state = TrackingState.LOST if guessing else TrackingState.INITIALIZING
         T_guess = self._T_map_cam @ (self._last_step if guessing else np.eye(4))
         no_inliers = np.zeros(0, np.int64)
+        nothing = _Tracks.empty(len(features))
         if self._keyframe is None:
             self._keyframe = _Keyframe(features, T_guess, self._frames)
-            return self._advance(state, T_guess, no_inliers, _Tracks.empty(len(features)), False)
+            return self._advance(state, T_guess, no_inliers, nothing, features, track_ids, False)
         keyframe = self._keyframe
         config = self.config
         matches = match_features(keyframe.features, features, config.max_l2_distance, config.max_hamming_distance,
@@ -156,7 +249,7 @@ class MonoMap:
         if found is None:
             if len(matches) < 2 * config.mono_init_min_points:  # the view moved on: start from this frame
                 self._keyframe = _Keyframe(features, T_guess, self._frames)
-            return self._advance(state, T_guess, no_inliers, _Tracks.empty(len(features)), False)
+            return self._advance(state, T_guess, no_inliers, nothing, features, track_ids, False)
         # The scale: the first baseline has the configured length; after a loss, the length the last good
         # step's speed gives over the frames since the keyframe, so the scale restarts close to the old one.
         baseline = config.mono_initial_baseline_m
@@ -173,24 +266,28 @@ class MonoMap:
         self._triangulate(tracks, x_cur, invert_transform(T_map_cur)[:3, :])
         self.initialized = True
         self._keyframe = None
+        self._unseen = None
         restarted, self._ever_initialized = self._ever_initialized, True
         inliers = np.flatnonzero(np.isfinite(tracks.points[:, 0]))
         state = TrackingState.OK if len(inliers) >= config.min_inliers else TrackingState.WEAK
-        return self._advance(state, T_map_cur, inliers, tracks, restarted)
+        return self._advance(state, T_map_cur, inliers, tracks, features, track_ids, restarted)
 
-    def _lose(self, features: Features) -> MonoStep:
+    def _lose(self, features: Features, track_ids: np.ndarray) -> MonoStep:
         """Tracking failed: the map is dropped and this frame is the keyframe of the re-initialisation."""
         self.initialized = False
         T_guess = self._T_map_cam @ self._last_step
         self._keyframe = _Keyframe(features, T_guess, self._frames)
+        self._unseen = None
         return self._advance(TrackingState.LOST, T_guess, np.zeros(0, np.int64), _Tracks.empty(len(features)),
-                             False)
+                             features, track_ids, False)
 
     def _advance(self, state: TrackingState, T_map_cur: np.ndarray, inliers: np.ndarray, tracks: _Tracks,
-                 scale_restarted: bool) -> MonoStep:
+                 features: Features, track_ids: np.ndarray, scale_restarted: bool) -> MonoStep:
         T_prev_cam = invert_transform(self._T_map_cam) @ T_map_cur
         if state in (TrackingState.OK, TrackingState.WEAK):
             self._last_step = T_prev_cam
         self._T_map_cam = T_map_cur
         self._tracks = tracks
-        return MonoStep(state, T_prev_cam, inliers.astype(np.int64), tracks.points.copy(), scale_restarted)
+        self._previous = (features, track_ids)
+        return MonoStep(state, T_prev_cam, inliers.astype(np.int64), tracks.points.copy(), track_ids,
+                        scale_restarted)

@@ -17,7 +17,7 @@ from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 from yolopoint_ros.vo.matching import Matches, match_features
-from yolopoint_ros.vo.mono_map import MonoMap
+from yolopoint_ros.vo.mono_map import MonoMap, MonoStep
 from yolopoint_ros.vo.motion import (
     MotionEstimate,
     estimate_pnp,
@@ -118,8 +118,9 @@ class VisualOdometry:
 
         start = time.perf_counter()
         if self._mono is not None:
-            state, step, inlier_keypoints, points_cam, scale_restarted = self._mono_step(left, temporal,
-                                                                                         gt_step_length_m)
+            mono = self._mono.step(left, temporal, track_ids)
+            state, step, inlier_keypoints, points_cam = self._mono_step(mono, gt_step_length_m)
+            track_ids, scale_restarted = mono.track_ids, mono.scale_restarted
         else:
             state, step, inlier_keypoints = self._estimate_step(left, temporal)
             scale_restarted = False
@@ -246,12 +247,11 @@ class VisualOdometry:
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
         return state, estimate.T_prev_cam, inliers
 
-    def _mono_step(self, left: Features, temporal: Matches, gt_step_length_m: float | None
-                   ) -> tuple[TrackingState, np.ndarray, np.ndarray, np.ndarray, bool]:
-        """(state, T_prev_cam, inlier keypoints, points in the current camera frame, scale restarted) of a
-        mono frame, from the map; with scale_source 'gt' the step is rescaled to the ground-truth length."""
+    def _mono_step(self, mono: MonoStep, gt_step_length_m: float | None
+                   ) -> tuple[TrackingState, np.ndarray, np.ndarray, np.ndarray]:
+        """(state, T_prev_cam, inlier keypoints, points in the current camera frame) of a mono frame; with
+        scale_source 'gt' the step is rescaled to the ground-truth length."""
         assert self._mono is not None
-        mono = self._mono.step(left, temporal)
         step = mono.T_prev_cam
         if mono.state is TrackingState.LOST:
             step = self._lost_guess()
@@ -260,7 +260,7 @@ class VisualOdometry:
             step = _scaled(step, gt_step_length_m / length if length > 0 else 0.0)
         T_cam_map = invert_transform(self._mono.T_map_cam)
         points_cam = mono.points_map @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
-        return mono.state, step, mono.inliers, points_cam, mono.scale_restarted
+        return mono.state, step, mono.inliers, points_cam
 
     def _lost_guess(self) -> np.ndarray:
         return (self._last_good_step if self.config.lost_motion == "constant_velocity" else np.eye(4)).copy()
