@@ -119,6 +119,14 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
     num_good, P_cur, points, good, parallax = tried[0]
     if num_good < min_points or (len(tried) > 1 and tried[1][0] > _AMBIGUITY_RATIO * num_good):
         return None
+    if model == "essential":
+        # RANSAC's best minimal sample leaves the rotation up to a degree off on a short forward baseline:
+        # refine the motion on all matches, then triangulate again.
+        P_cur = refine_essential_motion(P_cur, x_ref, x_cur, sigma / camera.fx)
+        points = triangulate(P_ref, P_cur, x_ref, x_cur)
+        good, parallax = check_points(points, P_ref, P_cur, x_ref, x_cur, 2.0 * sigma, camera.fx)
+        if good.sum() < min_points:
+            return None
     # ORB-SLAM's test: the min_points-th largest parallax of the good points is large enough.
     parallax_deg = float(np.sort(parallax[good])[::-1][min_points - 1])
     if parallax_deg < config.mono_min_parallax_deg:
@@ -127,6 +135,40 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
     T_cur_ref[:3, :] = P_cur
     points_ref = np.where(good[:, None], points, np.nan)
     return TwoViewInit(invert_transform(T_cur_ref), points_ref, model, parallax_deg)
+
+
+def refine_essential_motion(P_cur: np.ndarray, x_ref: np.ndarray, x_cur: np.ndarray, sigma: float,
+                            iterations: int = 10) -> np.ndarray:
+    """The motion [R|t] (|t| = 1) minimising the robust (Cauchy, scale sigma, normalised units) Sampson error of
+    the matches x_ref -> x_cur (N×2 normalised), by Gauss-Newton from P_cur; 5 dofs (t stays on the sphere)."""
+    R, t = P_cur[:, :3], P_cur[:, 3] / np.linalg.norm(P_cur[:, 3])
+    h_ref, h_cur = np.c_[x_ref, np.ones(len(x_ref))], np.c_[x_cur, np.ones(len(x_cur))]
+
+    def moved(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tangent = np.linalg.svd(t.reshape(1, 3))[2][1:]
+        t_new = t + delta[3] * tangent[0] + delta[4] * tangent[1]
+        return cv2.Rodrigues(delta[:3])[0] @ R, t_new / np.linalg.norm(t_new)
+
+    def sampson(R_: np.ndarray, t_: np.ndarray) -> np.ndarray:
+        E = _skew(t_) @ R_
+        epipolar_cur, epipolar_ref = h_ref @ E.T, h_cur @ E
+        return np.sum(h_cur * epipolar_cur, axis=1) / np.sqrt(
+            epipolar_cur[:, 0] ** 2 + epipolar_cur[:, 1] ** 2 + epipolar_ref[:, 0] ** 2 + epipolar_ref[:, 1] ** 2)
+
+    step = 1e-7
+    for _ in range(iterations):
+        residual = sampson(R, t)
+        jacobian = np.stack([(sampson(*moved(step * np.eye(5)[k])) - residual) / step for k in range(5)], axis=1)
+        weight = np.sqrt(1.0 / (1.0 + (residual / sigma) ** 2))
+        delta = np.linalg.lstsq(jacobian * weight[:, None], -residual * weight, rcond=None)[0]
+        R, t = moved(delta)
+        if np.linalg.norm(delta) < 1e-10:
+            break
+    return np.hstack([R, t.reshape(3, 1)])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def _homography_score(H: np.ndarray, ref: np.ndarray, cur: np.ndarray, sigma: float) -> float:

@@ -1,0 +1,106 @@
+"""Mono VO with one scale on short synthetic drives (620×188, ORB): the scale holds over 60 frames of `urban`,
+a standstill or a pure rotation at the start initialises no motion, and a black frame gives LOST, a
+re-initialisation and a reported scale restart, never NaN."""
+
+import numpy as np
+import pytest
+
+from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.data.synth.world import build_world, write_world
+from yolopoint_ros.features.classical import OrbFrontend
+from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.odometry import VisualOdometry
+from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
+
+SIZE = (620, 188)
+TRACKED = (TrackingState.OK, TrackingState.WEAK)
+
+
+def render(folder, scenario: str, seed: int, frames: int, trajectory: np.ndarray | None = None) -> KittiSequence:
+    write_world(build_world(scenario, seed, frames, SIZE, trajectory), folder)
+    return KittiSequence(folder / "sequences" / "00")
+
+
+def run_mono(sequence: KittiSequence, black: tuple[int, ...] = ()) -> list[FrameResult]:
+    vo = VisualOdometry(OrbFrontend(num_features=1000), sequence.camera, VOConfig(mode="mono"))
+    results = []
+    for i in range(len(sequence)):
+        image = sequence.image(i, 0)
+        results.append(vo.process(Frame(float(sequence.times[i]), np.zeros_like(image) if i in black else image,
+                                        index=i)))
+    return results
+
+
+def step_lengths(poses: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+
+
+@pytest.fixture(scope="module")
+def urban(tmp_path_factory) -> KittiSequence:
+    return render(tmp_path_factory.mktemp("urban"), "urban", 3, 60)
+
+
+def test_the_scale_of_mono_steps_stays_within_ten_percent_over_sixty_frames_of_urban(urban):
+    results = run_mono(urban)
+    assert all(np.all(np.isfinite(r.T_world_cam)) for r in results)
+    tracked = [i for i, r in enumerate(results) if r.state in TRACKED]
+    first = tracked[0]
+    assert first <= 5 and tracked == list(range(first, len(results)))
+    estimated = step_lengths(np.array([r.T_world_cam for r in results]))
+    true = step_lengths(urban.poses)
+    # The ratio of estimated to true path length over 10-frame windows after the initialisation.
+    ratios = [estimated[k:k + 10].sum() / true[k:k + 10].sum() for k in range(first + 1, len(true) - 9, 5)]
+    # measured: ...
+    assert (max(ratios) - min(ratios)) / np.median(ratios) < 0.10
+    assert not any(r.scale_restarted for r in results)
+
+
+def start_then_drive(start: np.ndarray, frames: int, step_m: float = 0.8) -> np.ndarray:
+    """Poses (T_world_cam): the `start` poses, then straight ahead from the last one at step_m per frame."""
+    ahead = np.tile(start[-1], (frames, 1, 1))
+    ahead[:, :3, 3] += np.outer(np.arange(1, frames + 1) * step_m, start[-1][:3, 2])
+    return np.concatenate([start, ahead])
+
+
+def yaw(angle_rad: float) -> np.ndarray:
+    T = np.eye(4)
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    T[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+    return T
+
+
+@pytest.mark.parametrize("start", ["standstill", "pure_rotation"])
+def test_a_standstill_or_a_pure_rotation_at_the_start_initialises_no_motion(tmp_path, start):
+    still = 8
+    angles = np.zeros(still) if start == "standstill" else np.deg2rad(1.5) * np.arange(still)
+    poses = start_then_drive(np.array([yaw(a) for a in angles]), 10)
+    results = run_mono(render(tmp_path, "urban", 4, len(poses), poses))
+    assert all(np.all(np.isfinite(r.T_world_cam)) for r in results)
+    # While the camera only turns or stands, nothing is initialised and the pose stays at the origin.
+    assert all(r.state is TrackingState.INITIALIZING for r in results[:still])
+    assert all(np.allclose(r.T_world_cam, np.eye(4)) for r in results[:still])
+    tracked = [r for r in results if r.state in TRACKED]
+    assert len(tracked) >= 6
+    # Once it drives, the steps are straight ahead in the camera frame, as the true ones are.
+    for r in tracked:
+        direction = r.T_prev_cam[:3, 3] / np.linalg.norm(r.T_prev_cam[:3, 3])
+        assert direction[2] > 0.98, direction
+    true_step = invert_transform(poses[-2]) @ poses[-1]
+    rotation_error = np.linalg.norm(invert_transform(true_step)[:3, :3] @ tracked[-1].T_prev_cam[:3, :3] - np.eye(3))
+    assert rotation_error < np.deg2rad(0.5)
+
+
+def test_a_black_frame_is_lost_then_mono_reinitialises_and_reports_the_scale_restart(urban):
+    black = 20
+    results = run_mono(urban, black=(black,))
+    assert all(np.all(np.isfinite(r.T_world_cam)) and np.all(np.isfinite(r.covariance)) for r in results)
+    assert results[black].state is TrackingState.LOST and results[black - 1].state in TRACKED
+    restarts = [i for i, r in enumerate(results) if r.scale_restarted]
+    assert len(restarts) == 1 and black < restarts[0] <= black + 6
+    assert all(r.state in TRACKED for r in results[restarts[0]:])
+    assert all(r.map_points == 0 for r in results[black:restarts[0]])
+    assert results[-1].map_points > 50
+    # The odometry goes on through the gap: no jump back to the origin, forward motion afterwards.
+    z = np.array([r.T_world_cam[2, 3] for r in results])
+    assert np.all(np.diff(z[black - 5:]) > 0)
