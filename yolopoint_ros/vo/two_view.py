@@ -18,6 +18,8 @@ _CHI2_LINE = 3.841
 _CHI2_POINT = 5.991
 # A homography explaining this share of the score or more means a plane or no parallax (ORB-SLAM: 0.40–0.45).
 _HOMOGRAPHY_SCORE_RATIO = 0.45
+# A pure rotation scoring this share of the homography's score means there is no translation to initialise from.
+_ROTATION_SCORE_RATIO = 0.9
 # The best motion hypothesis must triangulate this many times more good points than the second best.
 _AMBIGUITY_RATIO = 0.75
 
@@ -25,11 +27,11 @@ _AMBIGUITY_RATIO = 0.75
 @dataclass(frozen=True)
 class TwoViewInit:
     """An initial motion: T_ref_cur (pose of the current camera in the reference camera frame, translation of
-    unit length), the matches' points in the reference frame (N×3, NaN rows: not triangulated), the model."""
+    unit length), the model it came from, and what it was accepted on: the good points and their parallax."""
 
     T_ref_cur: np.ndarray
-    points_ref: np.ndarray
     model: str  # 'essential' or 'homography'
+    num_points: int
     parallax_deg: float
 
 
@@ -86,15 +88,22 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
     cur = np.ascontiguousarray(keypoints_cur_px, np.float64)
     sigma = config.essential_threshold_px
     try:
-        H, _ = cv2.findHomography(ref, cur, cv2.RANSAC, np.sqrt(_CHI2_POINT) * sigma)
+        H, h_mask = cv2.findHomography(ref, cur, cv2.RANSAC, np.sqrt(_CHI2_POINT) * sigma)
         E, _ = cv2.findEssentialMat(ref, cur, camera.K, _ESSENTIAL_METHODS[config.essential_method],
                                     config.essential_confidence, sigma)
     except cv2.error:
         return None
     if H is None or E is None or E.shape != (3, 3):
         return None
+    h_inliers = h_mask.reshape(-1) > 0
     score_h = _homography_score(H, ref, cur, sigma)
     score_e = _essential_score(E, camera.K, ref, cur, sigma)
+    # A rotation alone explaining the matches about as well as the homography (a rotation is one): no baseline
+    # yet, as in a pure rotation or a standstill.
+    K_inv = np.linalg.inv(camera.K)
+    rotation = _fit_rotation(normalized(ref[h_inliers], camera), normalized(cur[h_inliers], camera))
+    if _homography_score(camera.K @ rotation @ K_inv, ref, cur, sigma) > _ROTATION_SCORE_RATIO * score_h:
+        return None
     model = "homography" if score_h / max(score_h + score_e, 1e-12) > _HOMOGRAPHY_SCORE_RATIO else "essential"
     if model == "homography":
         _, rotations, translations, _ = cv2.decomposeHomographyMat(H, camera.K)
@@ -133,8 +142,7 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
         return None
     T_cur_ref = np.eye(4)
     T_cur_ref[:3, :] = P_cur
-    points_ref = np.where(good[:, None], points, np.nan)
-    return TwoViewInit(invert_transform(T_cur_ref), points_ref, model, parallax_deg)
+    return TwoViewInit(invert_transform(T_cur_ref), model, int(good.sum()), parallax_deg)
 
 
 def refine_essential_motion(P_cur: np.ndarray, x_ref: np.ndarray, x_cur: np.ndarray, sigma: float,
@@ -165,6 +173,15 @@ def refine_essential_motion(P_cur: np.ndarray, x_ref: np.ndarray, x_cur: np.ndar
         if np.linalg.norm(delta) < 1e-10:
             break
     return np.hstack([R, t.reshape(3, 1)])
+
+
+def _fit_rotation(x_a: np.ndarray, x_b: np.ndarray) -> np.ndarray:
+    """The rotation R best turning the rays of x_a onto those of x_b (N×2 normalised), x_b ~ R x_a (Kabsch)."""
+    rays_a, rays_b = (np.c_[x, np.ones(len(x))] for x in (x_a, x_b))
+    rays_a /= np.linalg.norm(rays_a, axis=1, keepdims=True)
+    rays_b /= np.linalg.norm(rays_b, axis=1, keepdims=True)
+    u, _, vt = np.linalg.svd(rays_b.T @ rays_a)
+    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
