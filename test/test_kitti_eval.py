@@ -146,6 +146,35 @@ def test_constant_scale_drift_gives_expected_t_rel():
     assert result["rpe_trans_m"] == pytest.approx(abs(1 - scale), rel=1e-9)
 
 
+def test_scale_ratio_is_the_estimated_over_the_true_distance_of_each_segment():
+    frames = 301
+    gt = straight_line(frames)
+    # A mono scale that shrinks linearly from 1.2 to 0.8 along the run: step k has length 1.2 - 0.4 k / 299.
+    scales = np.linspace(1.2, 0.8, frames - 1)
+    est = chain([pose(np.eye(3), [0.0, 0.0, s]) for s in scales])
+    expected = [scales[first:first + int(length) + 1].mean() for length in (100, 200)
+                for first in segment_starts(frames, length)]
+    result = evaluate(gt, est)
+    assert result["scale_ratio_mean"] == pytest.approx(np.mean(expected), rel=1e-9)
+    assert result["scale_ratio_std"] == pytest.approx(np.std(expected), rel=1e-9)
+    # Sim(3) removes the mean scale, not its drift.
+    similar = evaluate(gt, est, "sim3")
+    assert similar["scale_ratio_std"] == pytest.approx(similar["alignment_scale"] * np.std(expected), rel=1e-6)
+    assert similar["scale_ratio_std"] > 0.05
+    halved = gt.copy()
+    halved[:, :3, 3] *= 0.5
+    exact = evaluate(gt, halved, "sim3")  # a constant scale: ratio 1 on every segment after the fit
+    assert exact["scale_ratio_mean"] == pytest.approx(1.0, rel=1e-9) and exact["scale_ratio_std"] < 1e-9
+
+
+def test_sim3_text_output_reports_the_scale_drift(drive_files, capsys):
+    gt_path, est_path, _, _ = drive_files
+    rc, out, _ = run_cli(capsys, "--gt", str(gt_path), "--est", str(est_path), "--align", "sim3")
+    assert rc == 0
+    (line,) = [line for line in out.splitlines() if line.startswith("scale ")]
+    assert "±" in line and "est / gt distance travelled over the t_rel segments" in line
+
+
 def test_constant_sideways_offset_per_frame_gives_expected_t_rel():
     frames, offset_m = 301, 0.02
     gt = straight_line(frames)

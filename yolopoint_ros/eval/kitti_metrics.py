@@ -23,6 +23,7 @@ class SegmentErrors:
     length_m: np.ndarray
     t_err: np.ndarray  # translation error / segment length (fraction)
     r_err_rad_per_m: np.ndarray  # rotation error angle / segment length
+    length_ratio: np.ndarray  # distance travelled along est / along gt over the segment (the scale it had there)
 
     def __len__(self) -> int:
         return len(self.first_frame)
@@ -72,10 +73,12 @@ def kitti_segment_errors(
     keep = last < len(gt_poses)
     first, last, length = first[keep], last[keep], length[keep]
     errors = relative_pose_errors(gt_poses, est_poses, first, last)
+    est_distances = trajectory_distances_m(est_poses)
     return SegmentErrors(
         first_frame=first,
         last_frame=last,
         length_m=length,
         t_err=np.linalg.norm(errors[:, :3, 3], axis=1) / length,
         r_err_rad_per_m=rotation_angle_rad(errors) / length,
+        length_ratio=(est_distances[last] - est_distances[first]) / (distances[last] - distances[first]),
     )

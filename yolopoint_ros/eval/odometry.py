@@ -64,6 +64,9 @@ class OdometryEvaluation:
             "r_rel_deg_per_100m": (
                 float(np.degrees(np.mean(self.segments.r_err_rad_per_m)) * 100) if has_segments else None
             ),
+            # How the scale wanders: est / gt distance over each segment (1 everywhere for a perfect scale).
+            "scale_ratio_mean": float(np.mean(self.segments.length_ratio)) if has_segments else None,
+            "scale_ratio_std": float(np.std(self.segments.length_ratio)) if has_segments else None,
             "ate_rmse_m": rmse(self.position_errors_m),
             "rpe_trans_m": rmse(self.rpe_trans_m),
             "rpe_rot_deg": float(np.degrees(rmse(self.rpe_rot_rad))),
@@ -85,6 +88,7 @@ class OdometryEvaluation:
             "protocols": {
                 "t_rel_percent": segment_protocol,
                 "r_rel_deg_per_100m": segment_protocol,
+                "scale_ratio": f"est / gt distance travelled over the t_rel segments{scaled}",
                 "ate_rmse_m": f"RMSE of positions after {name} Umeyama alignment, {frames} frames",
                 "rpe_trans_m": pair_protocol,
                 "rpe_rot_deg": pair_protocol,
@@ -168,6 +172,9 @@ def format_report(summary: dict) -> str:
     ):
         value = "n/a" if summary[key] is None else f"{summary[key]:.4f}"
         lines.append(f"{label:<9} {value} {unit} ({summary['protocols'][key]})")
+        if key == "r_rel_deg_per_100m" and summary["alignment"] == "sim3" and summary["scale_ratio_mean"] is not None:
+            lines.append(f"scale     {summary['scale_ratio_mean']:.4f} ± {summary['scale_ratio_std']:.4f} "
+                         f"(mean ± std, {summary['protocols']['scale_ratio']})")
     lines.append(f"frames    {summary['frames']} ({summary['trajectory_length_m']:.1f} m along ground truth)")
     return "\n".join(lines)
 
