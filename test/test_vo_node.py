@@ -130,14 +130,15 @@ class VoNodeProcess:
             return [m for m in self.received[name] if stamp_of(m) == stamp_ns]
 
     def send(self, stamp_ns: int, camera_z: float, stereo: bool = True, encoding: str = "mono8",
-             info: bool = True, right: bool = True, right_offset_ns: int = 0) -> None:
+             info: bool = True, right: bool = True, right_offset_ns: int = 0, black: bool = False) -> None:
         left_header = stamp_header(stamp_ns, "cam_left")
         right_header = stamp_header(stamp_ns + right_offset_ns, "cam_right")
         if info:
             self.publishers["camera_info"].publish(camera_info(left_header, right=False))
             if stereo:
                 self.publishers["right/camera_info"].publish(camera_info(right_header, right=True))
-        left_image = numpy_to_image(render(0.0, camera_z), left_header, "mono8")
+        left = render(0.0, camera_z)
+        left_image = numpy_to_image(np.zeros_like(left) if black else left, left_header, "mono8")
         left_image.encoding = encoding  # a wrong label on the same bytes
         self.publishers["image"].publish(left_image)
         if stereo and right:
@@ -256,12 +257,47 @@ def test_mono_frame_waits_for_camera_info_then_bad_encoding_is_skipped_and_good_
         return "mono16" in mono.log_text()
 
     wait_for(send_wrong_encoding, what="the wrong-encoding log")
-    odometries = [mono.send_and_wait(stamps(), STEP_M * i, stereo=False) for i in range(1, 4)]
+    odometries = [mono.send_and_wait(stamps(), STEP_M * i, stereo=False) for i in range(1, 5)]
     assert not any(mono.outputs_for("keypoints", stamp) for stamp in skipped + wrong)
     assert all(np.isfinite(o.pose.pose.position.x) for o in odometries)
-    # Mono steps have unit length (scale_source 'unit') but the direction is forward: +x in REP-103.
+    # Mono initialises once it has the parallax (the first baseline then has length 1), and drives forward:
+    # +x in REP-103.
     x = [o.pose.pose.position.x for o in odometries]
-    assert x[-1] > x[0] > 0.5
+    assert x[-1] > x[-2] > 0.5
+
+
+def test_mono_odometry_goes_on_through_a_lost_frame_and_diagnostics_report_the_scale_restart(client, nodes):
+    mono, stamps = nodes["mono"], nodes["stamps"]
+    assert reset(client, mono).success
+    diagnostics = []
+    subscription = client.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 10)
+
+    def mono_status() -> dict:
+        for array in reversed(diagnostics):
+            for status in array.status:
+                if status.name.startswith("/mono/yolopoint_vo"):
+                    return {kv.key: kv.value for kv in status.values}
+        return {}
+
+    before = [mono.send_and_wait(stamps(), STEP_M * i, stereo=False) for i in range(3)]
+    wait_for(lambda: mono_status().get("initialized") == "true", what="the mono map's initialisation")
+    assert int(mono_status()["map_points"]) > 30
+    restarts = int(mono_status()["scale_restarts"])
+    lost = mono.send_and_wait(stamps(), STEP_M * 3, stereo=False, black=True)
+    # A wall and the ground: mono waits until the motion since the black frame is unambiguous (measured: 7
+    # frames), the odometry going on at constant velocity meanwhile.
+    after = []
+    while "the scale restarted" not in mono.log_text() and len(after) < 15:
+        after.append(mono.send_and_wait(stamps(), STEP_M * (4 + len(after)), stereo=False))
+    after += [mono.send_and_wait(stamps(), STEP_M * (4 + len(after)), stereo=False) for _ in range(2)]
+    wait_for(lambda: int(mono_status().get("scale_restarts", 0)) == restarts + 1, what="the scale restart")
+    wait_for(lambda: mono_status().get("initialized") == "true", what="the re-initialised map")
+    client.destroy_subscription(subscription)
+    assert int(mono_status()["map_points"]) > 30
+    x = np.array([o.pose.pose.position.x for o in before + [lost] + after])
+    # Forward all along, through the gap at the last speed (measured: 0.496 per frame before and while lost,
+    # 0.475 and 0.517 for the first steps of the new scale).
+    assert np.all(np.isfinite(x)) and np.all(np.diff(x[1:]) >= 0) and x[-1] > x[4] + 2.0
 
 
 def test_stereo_frames_give_the_topic_api_and_forward_odometry(client, nodes):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from yolopoint_ros.camera import Camera
@@ -270,7 +271,10 @@ class MonoMap:
         restarted, self._ever_initialized = self._ever_initialized, True
         inliers = np.flatnonzero(np.isfinite(tracks.points[:, 0]))
         state = TrackingState.OK if len(inliers) >= config.min_inliers else TrackingState.WEAK
-        return self._advance(state, T_map_cur, inliers, tracks, features, track_ids, restarted)
+        step = self._advance(state, T_map_cur, inliers, tracks, features, track_ids, restarted)
+        # The constant-velocity guess is one frame's share of the baseline, which may span several frames.
+        self._last_step = _fraction(T_ref_cur, 1.0 / (self._frames - keyframe.frame))
+        return step
 
     def _lose(self, features: Features, track_ids: np.ndarray) -> MonoStep:
         """Tracking failed: the map is dropped and this frame is the keyframe of the re-initialisation."""
@@ -291,3 +295,11 @@ class MonoMap:
         self._previous = (features, track_ids)
         return MonoStep(state, T_prev_cam, inliers.astype(np.int64), tracks.points.copy(), track_ids,
                         scale_restarted)
+
+
+def _fraction(T: np.ndarray, fraction: float) -> np.ndarray:
+    """The motion `fraction` of T at constant velocity: its rotation angle and translation scaled."""
+    out = np.eye(4)
+    out[:3, :3] = cv2.Rodrigues(cv2.Rodrigues(T[:3, :3])[0] * fraction)[0]
+    out[:3, 3] = T[:3, 3] * fraction
+    return out

@@ -252,10 +252,10 @@ class VisualOdometry:
         """(state, T_prev_cam, inlier keypoints, points in the current camera frame) of a mono frame; with
         scale_source 'gt' the step is rescaled to the ground-truth length."""
         assert self._mono is not None
-        step = mono.T_prev_cam
-        if mono.state is TrackingState.LOST:
-            step = self._lost_guess()
-        elif self.config.scale_source == "gt":
+        step = mono.T_prev_cam  # when LOST, the map's constant-velocity guess
+        if mono.state is TrackingState.LOST and self.config.lost_motion == "identity":
+            step = np.eye(4)
+        if self.config.scale_source == "gt":
             length = float(np.linalg.norm(step[:3, 3]))
             step = _scaled(step, gt_step_length_m / length if length > 0 else 0.0)
         T_cam_map = invert_transform(self._mono.T_map_cam)
