@@ -1,4 +1,5 @@
-"""Motion estimation on synthetic correspondences: stereo triangulation + PnP, mono essential, covariance."""
+"""Motion estimation on synthetic correspondences: stereo triangulation + PnP, the mono two-view initialisation,
+covariance."""
 
 import cv2
 import numpy as np
@@ -8,13 +9,13 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.motion import (
-    estimate_essential,
     estimate_pnp,
     lost_step_covariance,
     step_covariance,
     transform_from_rvec,
 )
 from yolopoint_ros.vo.stereo import stereo_candidates, triangulate_rectified
+from yolopoint_ros.vo.two_view import initialize_two_view
 
 CAMERA = Camera(fx=718.856, fy=718.856, cx=607.1928, cy=185.2157, width=1241, height=376, baseline_m=0.537)
 
@@ -92,7 +93,7 @@ def test_pnp_gives_none_for_too_few_points():
 
 
 @pytest.mark.parametrize("method", ["ransac", "usac"])
-def test_essential_recovers_rotation_and_direction_of_travel(method):
+def test_two_view_initialisation_recovers_rotation_and_direction_of_travel(method):
     rng = np.random.default_rng(2)
     T_true = known_step()
     points = visible_points(rng, 400, T_true)
@@ -100,18 +101,28 @@ def test_essential_recovers_rotation_and_direction_of_travel(method):
     current = CAMERA.project(transform_points(invert_transform(T_true), points)) + rng.normal(0, 0.2, (len(points), 2))
     current[:80] = rng.uniform([0, 0], [CAMERA.width, CAMERA.height], (80, 2))
 
-    estimate = estimate_essential(previous, current, CAMERA, VOConfig(mode="mono", essential_method=method))
+    found = initialize_two_view(previous, current, CAMERA, VOConfig(mode="mono", essential_method=method))
 
-    assert estimate is not None
-    _, rotation_error = pose_errors(np.block([[estimate.T_prev_cam[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]),
+    assert found is not None and found.model == "essential" and found.num_points > 250
+    _, rotation_error = pose_errors(np.block([[found.T_ref_cur[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]),
                                     np.block([[T_true[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]))
-    direction = estimate.T_prev_cam[:3, 3]
+    direction = found.T_ref_cur[:3, 3]
     true_direction = T_true[:3, 3] / np.linalg.norm(T_true[:3, 3])
     direction_error = np.rad2deg(np.arccos(np.clip(direction @ true_direction, -1, 1)))
-    # measured (ransac / usac): rotation 0.007 / 0.013 deg, direction 1.0 / 0.33 deg
-    assert rotation_error < 0.1
+    # measured (ransac): direction 1.06 deg (the frame-to-frame essential matrix before: 1.0), rotation < 0.05
+    assert rotation_error < 0.05
     assert direction_error < 2.5
     assert np.linalg.norm(direction) == pytest.approx(1.0)
+
+
+def test_two_view_initialisation_refuses_a_pure_rotation_and_a_standstill():
+    rng = np.random.default_rng(3)
+    turn = transform_from_rvec(np.array([0.0, np.deg2rad(3.0), 0.0]), np.zeros(3))
+    points = visible_points(rng, 400, turn)
+    previous = CAMERA.project(points) + rng.normal(0, 0.2, (len(points), 2))
+    for T in (turn, np.eye(4)):
+        current = CAMERA.project(transform_points(invert_transform(T), points)) + rng.normal(0, 0.2, (len(points), 2))
+        assert initialize_two_view(previous, current, CAMERA, VOConfig(mode="mono")) is None
 
 
 def test_step_covariance_is_finite_and_grows_as_inliers_drop():
