@@ -47,3 +47,23 @@ def _alive(pid: int) -> bool:
     except PermissionError:  # exists, owned by someone else
         return True
     return True
+
+
+@contextlib.contextmanager
+def removed_on_failure(*targets: str | os.PathLike) -> Iterator[None]:
+    """For outputs of many files (a dataset, a trajectory and its stamps): whatever of `targets` did not exist
+    before is removed again when the block fails, with the folders made for it, so a failed run leaves nothing."""
+    created = [path for path in map(Path, targets) if not (path.exists() or path.is_symlink())]
+    made_folders = {folder for path in created for folder in path.parents if not folder.exists()}
+    try:
+        yield
+    except BaseException:
+        for path in created:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+        for folder in sorted(made_folders, key=lambda p: len(p.parts), reverse=True):
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when empty
+        raise

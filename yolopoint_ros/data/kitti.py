@@ -19,6 +19,7 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.poses import read_poses, write_poses
+from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
 
 PROJECTION_KEYS = ("P0", "P1", "P2", "P3")
@@ -30,6 +31,8 @@ KITTI_EPOCH_S = 1_317_600_000.0  # 2011-10-03 00:00:00 UTC
 LABEL_FOLDER = "labels"
 DEPTH_FOLDERS = ("depth_0", "depth_1")  # per-pixel depth of cameras 0 and 1 (also that of 2 and 3: same viewpoints)
 DEPTH_SCALE = 256.0  # uint16 value per metre, as in the KITTI depth benchmark
+CALIB_FORMAT = "lines 'P0: 12 numbers' ... 'P3: 12 numbers'"
+LABEL_FORMAT = "class_name track_id moving x_min y_min x_max y_max"
 
 
 def image_name(index: int) -> str:
@@ -43,23 +46,13 @@ def image_name(index: int) -> str:
 def read_calib(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read the P0..P3 projections (3×4) of a KITTI calib.txt; other keys (Tr:) are ignored."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: calib.txt not found (expected lines 'P0: 12 numbers' ... 'P3: ...')")
     projections: dict[str, np.ndarray] = {}
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in numbered_lines(path, f"a KITTI calib.txt ({CALIB_FORMAT})"):
         key, sep, rest = line.partition(":")
         key = key.strip()
-        if not sep or key not in PROJECTION_KEYS:
-            continue
-        try:
-            values = np.array([float(v) for v in rest.split()], dtype=np.float64)
-        except ValueError as exc:
-            raise DatasetError(f"{path}:{line_no}: {key} holds a non-number ({exc}); expected 12 numbers") from exc
-        if values.size != 12 or not np.all(np.isfinite(values)):
-            raise DatasetError(
-                f"{path}:{line_no}: {key} must be 12 finite numbers (a 3×4 projection), got {values.size}"
-            )
-        projections[key] = values.reshape(3, 4)
+        if sep and key in PROJECTION_KEYS:
+            values = finite_numbers(rest.split(), f"{path}:{line_no}", 12, f"{key}: a 3×4 projection")
+            projections[key] = np.array(values, dtype=np.float64).reshape(3, 4)
     missing = [k for k in REQUIRED_PROJECTIONS if k not in projections]
     if missing:
         raise DatasetError(
@@ -86,16 +79,9 @@ def write_calib(path: str | os.PathLike, projections: Mapping[str, np.ndarray]) 
 def read_times(path: str | os.PathLike) -> np.ndarray:
     """Read times.txt (seconds, one per line) into a float64 array."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: times.txt not found (expected one timestamp in seconds per line)")
-    times = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            times.append(float(line))
-        except ValueError as exc:
-            raise DatasetError(f"{path}:{line_no}: not a number ({exc}); expected seconds, one per line") from exc
+    what = "a KITTI times.txt (one timestamp in seconds per line)"
+    times = [finite_numbers(line.split(), f"{path}:{line_no}", 1, "seconds, one per line")[0]
+             for line_no, line in numbered_lines(path, what) if line.strip()]
     return np.asarray(times, dtype=np.float64)
 
 
@@ -121,28 +107,27 @@ class ObjectLabel:
 def read_labels(path: str | os.PathLike) -> list[ObjectLabel]:
     """Read one labels/NNNNNN.txt: lines `class_name track_id moving x_min y_min x_max y_max`."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: label file not found (every frame needs one; an empty file = no objects)")
     labels = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in numbered_lines(path, f"a label file, one line per object: {LABEL_FORMAT} "
+                                              "(every frame needs one; an empty file = no objects)"):
         fields = line.split()
         if not fields:
             continue
         where = f"{path}:{line_no}"
         if len(fields) != 7:
-            raise DatasetError(f"{where}: expected 'class_name track_id moving x_min y_min x_max y_max'")
+            raise DatasetError(f"{where}: {len(fields)} values, expected 7: {LABEL_FORMAT}")
         class_name = fields[0]
         if class_name not in KITTI_CLASSES:
             raise DatasetError(f"{where}: unknown class {class_name!r}; use one of {', '.join(KITTI_CLASSES)}")
         try:
             track_id, moving = int(fields[1]), int(fields[2])
-            box = tuple(float(v) for v in fields[3:])
         except ValueError as exc:
-            raise DatasetError(f"{where}: {exc}; track_id and moving are integers, the box 4 numbers") from exc
+            raise DatasetError(f"{where}: {exc}; track_id and moving are integers ({LABEL_FORMAT})") from exc
         if moving not in (0, 1):
             raise DatasetError(f"{where}: moving must be 0 or 1, got {moving}")
-        if not np.all(np.isfinite(box)) or box[0] > box[2] or box[1] > box[3]:
-            raise DatasetError(f"{where}: box {box} must be finite with x_min <= x_max and y_min <= y_max")
+        box = tuple(finite_numbers(fields[3:], where, 4, "the box x_min y_min x_max y_max in pixels"))
+        if box[0] > box[2] or box[1] > box[3]:
+            raise DatasetError(f"{where}: box {box} must have x_min <= x_max and y_min <= y_max")
         labels.append(ObjectLabel(track_id, class_name, bool(moving), box))  # type: ignore[arg-type]
     return labels
 

@@ -9,27 +9,19 @@ from typing import TextIO
 import numpy as np
 
 from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
+
+POSES_FORMAT = "12 numbers per line: a 3×4 row-major pose"
 
 
 def read_poses(path: str | os.PathLike) -> np.ndarray:
     """Read a KITTI poses file into N×4×4 T_world_cam; raises DatasetError naming the file and line."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: poses file not found (expected KITTI format, 12 numbers per line)")
-    rows = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            values = [float(v) for v in line.split()]
-        except ValueError as exc:
-            raise DatasetError(f"{path}:{line_no}: not a number ({exc}); expected 12 numbers per line") from exc
-        if len(values) != 12 or not np.all(np.isfinite(values)):
-            raise DatasetError(f"{path}:{line_no}: expected 12 finite numbers (a 3×4 pose), got {len(values)}")
-        rows.append(values)
+    rows = [finite_numbers(line.split(), f"{path}:{line_no}", 12, POSES_FORMAT)
+            for line_no, line in numbered_lines(path, f"a KITTI poses file ({POSES_FORMAT})") if line.strip()]
     if not rows:
-        raise DatasetError(f"{path}: no poses in file")
+        raise DatasetError(f"{path}: no poses in the file; expected a KITTI poses file ({POSES_FORMAT})")
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     poses[:, :3, :4] = np.asarray(rows).reshape(-1, 3, 4)
     return poses

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import os
 import pickle
+import pickletools
+import warnings
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,20 +49,45 @@ class CheckpointInfo:
 
 
 def _read(path: Path) -> object:
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder; pass a YOLOPoint .pth.tar file")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found; pass an existing YOLOPoint .pth.tar file")
     try:
-        with torch.serialization.safe_globals(_SAFE_NUMPY_GLOBALS):
+        with torch.serialization.safe_globals(_SAFE_NUMPY_GLOBALS), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's notes on pickle protocols: the refusal below says it all
             return torch.load(path, map_location="cpu", weights_only=True)
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot be read ({exc.strerror}); check its permissions") from exc
     except pickle.UnpicklingError as exc:
-        raise CheckpointError(
-            f"{path}: refused, the file needs arbitrary unpickling (it may run code); only plain "
-            f"tensors and containers are loaded. Re-save it as a plain state_dict. ({exc.__class__.__name__})"
-        ) from exc
-    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
-        raise CheckpointError(
-            f"{path}: not a readable torch checkpoint (truncated or corrupt: {exc}); download it again"
-        ) from exc
+        if _needs_code(path, exc):
+            raise CheckpointError(
+                f"{path}: refused, the file needs arbitrary unpickling (it may run code); only plain "
+                "tensors and containers are loaded. Re-save it as a plain state_dict"
+            ) from exc
+        raise _unreadable(path, "no torch.save data") from exc
+    except Exception as exc:  # damaged files fail inside torch's zip and pickle readers with assorted errors
+        raise _unreadable(path, f"{type(exc).__name__}: {str(exc).split('.')[0]}") from exc
+
+
+def _unreadable(path: Path, reason: str) -> CheckpointError:
+    return CheckpointError(f"{path}: not a readable torch checkpoint (truncated, corrupt or another format: "
+                           f"{reason}); download or save it again")
+
+
+def _needs_code(path: Path, exc: pickle.UnpicklingError) -> bool:
+    """Whether torch refused a pickle for what it would import (a global outside the allowed ones), rather than
+    for bytes that are no pickle at all: torch says the first in its message; a bare pickle (not torch.save's
+    layout) it refuses at its first opcode, so that one is parsed here for the opcodes that import or call."""
+    if "GLOBAL" in str(exc):
+        return True
+    if zipfile.is_zipfile(path):
+        return False
+    try:
+        opcodes = {opcode.name for opcode, _, _ in pickletools.genops(path.read_bytes())}
+    except Exception:  # noqa: BLE001 (not a pickle stream: corrupt, or another format)
+        return False
+    return bool(opcodes & {"GLOBAL", "STACK_GLOBAL", "INST", "OBJ", "REDUCE", "NEWOBJ", "NEWOBJ_EX"})
 
 
 def _state_dict_of(payload: object, path: Path) -> dict[str, torch.Tensor]:

@@ -17,6 +17,7 @@ from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.bag import BagReader
 from yolopoint_ros.errors import BagError, ConfigError
 from yolopoint_ros.ros.executable import message_class, split_ros_args, start_node, stop_on_signals
@@ -271,14 +272,12 @@ def main(argv: list[str] | None = None) -> int:
             clock_hz=args.clock_hz,
         )
     except ConfigError as exc:
-        print(f"bag_player: {exc}", file=sys.stderr)
-        return 2
+        return report_error("bag_player", exc)
     stop = stop_on_signals()
     try:
         node = start_node("bag_player", ros_args)
     except ConfigError as exc:
-        print(f"bag_player: {exc}", file=sys.stderr)
-        return 2
+        return report_error("bag_player", exc)
     status = 0
     try:
         with BagReader(args.bag) as reader:
@@ -286,21 +285,21 @@ def main(argv: list[str] | None = None) -> int:
             for warning in player.warnings:
                 print(f"bag_player: {warning}", file=sys.stderr)
             if not player.publishers:
-                print(f"bag_player: {reader.path}: nothing to replay", file=sys.stderr)
-                return 1
+                return report_error("bag_player", BagError(f"{reader.path}: nothing to replay; check --topics "
+                                                           "against the bag's topics"), 1)
             try:
                 if not options.wait_for_subscribers or player.wait_for_subscribers():
                     player.play()
             except BagError as exc:
-                print(f"\nbag_player: {exc}", file=sys.stderr)
-                status = 1
+                if sys.stderr.isatty():
+                    sys.stderr.write("\n")  # end the live progress line
+                status = report_error("bag_player", exc, 1)
             player.wait_for_acknowledgements()
             if sys.stderr.isatty():
                 sys.stderr.write("\n")  # end the live progress line
             print(player.report(), flush=True)
     except (BagError, ConfigError) as exc:
-        print(f"bag_player: {exc}", file=sys.stderr)
-        status = 2 if isinstance(exc, ConfigError) else 1
+        status = report_error("bag_player", exc, 2 if isinstance(exc, ConfigError) else 1)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

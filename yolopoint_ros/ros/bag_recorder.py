@@ -24,6 +24,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.validate_topic_name import validate_topic_name
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.bag import STORAGES, BagWriter
 from yolopoint_ros.errors import BagError, ConfigError
@@ -202,17 +203,14 @@ def main(argv: list[str] | None = None) -> int:
         stop = stop_on_signals()
         node = start_node("bag_recorder", ros_args)
     except ConfigError as exc:
-        print(f"bag_recorder: {exc}", file=sys.stderr)
-        return 2
+        return report_error("bag_recorder", exc)
     try:
         topics = list(dict.fromkeys(node.resolve_topic_name(t) for t in args.topics))
         print(record(node, out, topics, args.storage, args.duration, stop), flush=True)
     except ConfigError as exc:
-        print(f"bag_recorder: {exc}", file=sys.stderr)
-        return 2
-    except BagError as exc:
-        print(f"bag_recorder: {exc}", file=sys.stderr)
-        return 1
+        return report_error("bag_recorder", exc)
+    except (BagError, OSError) as exc:
+        return report_error("bag_recorder", exc, 1)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

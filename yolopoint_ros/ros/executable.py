@@ -4,13 +4,16 @@ SIGINT or SIGTERM (so each one finishes its work and exits cleanly), and rclpy s
 from __future__ import annotations
 
 import importlib
+import re
 import signal
 import threading
+from pathlib import Path
 
 import rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from yolopoint_ros.data.text import numbered_lines
 from yolopoint_ros.errors import BagError, ConfigError
 
 
@@ -56,12 +59,33 @@ def stop_on_signals() -> threading.Event:
 
 
 def init_ros(name: str, ros_args: list[str]) -> None:
-    """rclpy.init with the `--ros-args` sections, leaving the signals to stop_on_signals; ConfigError for a
-    malformed ROS argument."""
+    """rclpy.init with the `--ros-args` sections, leaving the signals to stop_on_signals; ConfigError (one line, the
+    file and line) for a malformed ROS argument or params file."""
+    for params_file in _params_files(ros_args):
+        numbered_lines(Path(params_file), PARAMS_FILE_FORMAT)  # refuses a missing, unreadable or binary file
     try:
         rclpy.init(args=[name, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     except RuntimeError as exc:  # rcl's RCLError: a malformed --ros-args section
-        raise ConfigError(f"cannot use the ROS arguments {' '.join(ros_args)!r}: {exc}") from exc
+        raise _ros_args_error(str(exc), ros_args) from exc
+
+
+PARAMS_FILE_FORMAT = "a ROS 2 parameters file: YAML '<node name>:' / '  ros__parameters:' / '    name: value'"
+
+
+def _params_files(ros_args: list[str]) -> list[str]:
+    return [value for flag, value in zip(ros_args, ros_args[1:], strict=False) if flag == "--params-file"]
+
+
+def _ros_args_error(rcl_message: str, ros_args: list[str]) -> ConfigError:
+    """rcl's multi-line message (with its C source locations) as one line that names the params file and line."""
+    reason = " ".join(re.sub(r", at [^,]*\.c:\d+", "", rcl_message).split())
+    parsed = re.search(r"Couldn't parse params file: '--params-file (.*?)'\. Error: (.*?)\.?$", reason)
+    if parsed is None:
+        return ConfigError(f"cannot use the ROS arguments {' '.join(ros_args)!r}: {reason}")
+    path, detail = parsed.groups()
+    line = re.search(r"(?:at|near) line (\d+)", detail)
+    where = f"{path}:{line.group(1)}" if line and line.group(1) != "0" else path
+    return ConfigError(f"{where}: not a valid parameters file ({detail}); expected {PARAMS_FILE_FORMAT}")
 
 
 def start_node(name: str, ros_args: list[str]) -> Node:

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-import rclpy.utilities
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
@@ -22,13 +21,14 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import PointCloud2
 
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.ply import write_ply
 from yolopoint_ros.errors import ConfigError, ExtrapolationError, InputError, TransformUnavailableError
 from yolopoint_ros.eval.landmarks import LandmarkMap, spread_summary
 from yolopoint_ros.eval.plots import plot_landmark_map
 from yolopoint_ros.ros.client import landmarks_from_msg
-from yolopoint_ros.ros.executable import init_ros, stop_on_signals
+from yolopoint_ros.ros.executable import init_ros, split_ros_args, stop_on_signals
 from yolopoint_ros.ros.tf_buffer import TfBuffer
 from yolopoint_ros.transform_tree import DEFAULT_CACHE_S
 
@@ -243,9 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    own_args, ros_args = split_ros_args(sys.argv[1:] if argv is None else list(argv))
     try:
-        args = build_parser().parse_args(rclpy.utilities.remove_ros_args([NODE_NAME, *argv])[1:])
+        args = build_parser().parse_args(own_args)
     except SystemExit as exc:  # --help, or an unknown argument
         return int(exc.code or 0)
     try:
@@ -254,14 +254,12 @@ def main(argv: list[str] | None = None) -> int:
                              duration_s=args.duration, idle_timeout_s=args.idle_timeout, max_range_m=args.max_range,
                              inliers_only=args.inliers_only)
     except ConfigError as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        return 2
+        return report_error(NODE_NAME, exc)
     stop = stop_on_signals()
     try:
-        init_ros(NODE_NAME, argv)
+        init_ros(NODE_NAME, ros_args)
     except ConfigError as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        return 2
+        return report_error(NODE_NAME, exc)
     node = LandmarkMapNode(options)
     executor = SingleThreadedExecutor()
     executor.add_node(node)

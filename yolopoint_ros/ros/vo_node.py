@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import rclpy
-import rclpy.utilities
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
@@ -30,6 +29,7 @@ from tf2_msgs.msg import TFMessage
 from vision_msgs.msg import Detection2DArray
 
 from yolopoint_ros.camera import Camera
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, InputError, TransformError, YolopointError
 from yolopoint_ros.geometry import rotation_vector
@@ -58,7 +58,7 @@ from yolopoint_ros.ros.conversions import (
 )
 from yolopoint_ros.ros.debug_image import draw_debug_image
 from yolopoint_ros.ros.diagnostics import PipelineStats
-from yolopoint_ros.ros.executable import init_ros, stop_on_signals
+from yolopoint_ros.ros.executable import init_ros, split_ros_args, stop_on_signals
 from yolopoint_ros.ros.frames import BaseOdometry, camera_pose, mount_transform
 from yolopoint_ros.ros.parameters import (
     ALL_PARAMS,
@@ -604,15 +604,15 @@ def _parse_args(argv: list[str]) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    own_args, ros_args = split_ros_args(sys.argv[1:] if argv is None else list(argv))
     try:
-        _parse_args(rclpy.utilities.remove_ros_args(["vo_node", *argv])[1:])
+        _parse_args(own_args)
     except SystemExit as exc:  # --help, or an unknown argument
         return int(exc.code or 0)
     stop = stop_on_signals()  # SIGINT/SIGTERM: the worker finishes its frame, then the node goes, quietly
     node = None
     try:
-        init_ros("vo_node", argv)
+        init_ros("vo_node", ros_args)
         node = VoNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
@@ -620,12 +620,11 @@ def main(argv: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.1)
     except ExternalShutdownException:
         pass
-    except (YolopointError, ParameterException) as exc:
+    except (YolopointError, ParameterException, OSError) as exc:
         integer_for_float = isinstance(exc, InvalidParameterTypeException) and (
             "of type 'INTEGER', expecting type 'DOUBLE'" in str(exc))
         hint = " (floating-point parameters need a decimal point, e.g. 5.0)" if integer_for_float else ""
-        print(f"vo_node: {exc}{hint}", file=sys.stderr)
-        return 2
+        return report_error("vo_node", ConfigError(f"{exc}{hint}") if hint else exc)
     finally:
         if node is not None:
             node.close()

@@ -46,8 +46,11 @@ def _config_file(name: str) -> Path:
 
 
 def _run(argv: list[str]) -> None:
+    """Run one step; when it fails, exit with its status (the step has said why in its one line on stderr)."""
     print("$ " + " ".join(argv), flush=True)
-    subprocess.run(argv, check=True)
+    status = subprocess.run(argv).returncode
+    if status:
+        raise SystemExit(status)
 
 
 def _tool(name: str) -> list[str]:

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
 import numpy as np
 
 from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.kitti import LABEL_FOLDER, KittiSequence
 from yolopoint_ros.errors import ConfigError, DatasetError, YolopointError
@@ -20,7 +20,7 @@ from yolopoint_ros.progress import ProgressBar
 
 
 def open_sequences(seq_dirs: list[str], every: int) -> list[KittiSequence]:
-    """Every `every`-th frame of each sequence, all checked for labels before the network is loaded."""
+    """Every `every`-th frame of each sequence, all labels read (checked) before the network is loaded."""
     sequences = []
     for seq_dir in seq_dirs:
         sequence = KittiSequence(seq_dir, frames=slice(None, None, every))
@@ -29,6 +29,8 @@ def open_sequences(seq_dirs: list[str], every: int) -> list[KittiSequence]:
                 f"{sequence.path / LABEL_FOLDER}: folder missing, so there is no ground truth to score boxes "
                 "against; render a labelled sequence with kitti_synth or add labels/NNNNNN.txt per frame"
             )
+        for i in range(len(sequence)):
+            sequence.labels(i)
         sequences.append(sequence)
     return sequences
 
@@ -108,9 +110,8 @@ def main(argv: list[str] | None = None) -> int:
         frontend = make_frontend("yolopoint", weights=args.weights, device=args.device,
                                  yolopoint_settings={"conf_thres_box": args.conf})
         detections, ground_truth = detect_boxes(frontend, sequences, not args.no_progress)
-    except YolopointError as exc:
-        print(f"detection_eval: error: {exc}", file=sys.stderr)
-        return 2
+    except (YolopointError, OSError) as exc:
+        return report_error("detection_eval", exc)
     results = evaluate_detections(detections, ground_truth, KITTI_CLASSES, args.iou, args.min_height)
     summary = _summary(args, sequences, results)
     print(f"detection_eval: {summary['frames']} frames of {len(sequences)} sequence(s), IoU {args.iou}, "

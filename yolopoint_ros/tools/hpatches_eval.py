@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Callable
 
+from yolopoint_ros.cli import report_error
+from yolopoint_ros.data.atomic import removed_on_failure
 from yolopoint_ros.errors import YolopointError
 from yolopoint_ros.eval.hpatches import (
     MATCHING,
@@ -52,8 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.make_synthetic:
-            folders = make_hpatches_like(args.make_synthetic, args.sequences, args.seed, args.source_images,
-                                         tuple(args.image_size))
+            with removed_on_failure(args.make_synthetic):
+                folders = make_hpatches_like(args.make_synthetic, args.sequences, args.seed, args.source_images,
+                                             tuple(args.image_size))
             print(f"hpatches_eval: wrote {len(folders)} sequences to {args.make_synthetic}")
             return 0
         if not args.folder:
@@ -62,9 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         folders = list_sequences(args.folder, args.max_sequences)
         results = [evaluate_frontend(folders, protocol_frontends(name, args.weights, args.device), name)
                    for name in frontends]
-    except YolopointError as exc:
-        print(f"hpatches_eval: {exc}", file=sys.stderr)
-        return 2
+    except (YolopointError, OSError) as exc:
+        return report_error("hpatches_eval", exc)
     if args.json:
         protocols = {p.name: {"shape_hw": list(p.shape_hw), "max_keypoints": p.max_keypoints,
                               "nms_radius": p.nms_radius, "epsilon_px": p.epsilon_px}

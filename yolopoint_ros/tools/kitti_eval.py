@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.kitti import read_times
 from yolopoint_ros.data.poses import read_poses, times_path_for
 from yolopoint_ros.errors import YolopointError
 from yolopoint_ros.eval.alignment import ALIGNMENTS
 from yolopoint_ros.eval.association import associate_by_stamps
 from yolopoint_ros.eval.odometry import evaluate_trajectories, format_report
-from yolopoint_ros.eval.plots import plot_evaluation
 
 
 def _gt_times_path(args: argparse.Namespace) -> Path | None:
@@ -71,11 +70,12 @@ def main(argv: list[str] | None = None) -> int:
         if note:
             summary["notes"] = [note, *summary.get("notes", [])]
         if args.plot:
+            from yolopoint_ros.eval.plots import plot_evaluation  # matplotlib: imported only when asked for
+
             plot_evaluation(evaluation, args.plot, title=f"{args.est} vs {args.gt}")
             summary["plot"] = args.plot
-    except YolopointError as exc:
-        print(f"kitti_eval: error: {exc}", file=sys.stderr)
-        return 2
+    except (YolopointError, OSError) as exc:
+        return report_error("kitti_eval", exc)
 
     if args.json:
         print(json.dumps(summary, indent=2))

@@ -4,9 +4,11 @@ and on request exact depth)."""
 from __future__ import annotations
 
 import argparse
-import sys
 import time
+from pathlib import Path
 
+from yolopoint_ros.cli import report_error
+from yolopoint_ros.data.atomic import removed_on_failure
 from yolopoint_ros.data.poses import read_poses
 from yolopoint_ros.data.synth.scenarios import SCENARIOS
 from yolopoint_ros.data.synth.world import KITTI_SIZE, build_world, write_world
@@ -40,10 +42,11 @@ def main(argv: list[str] | None = None) -> int:
         frames = args.frames if args.frames is not None else (len(trajectory) if trajectory is not None else 150)
         start = time.perf_counter()
         world = build_world(args.scenario, args.seed, frames, args.size, trajectory)
-        seq_dir = write_world(world, args.out_dir, args.sequence, with_depth=args.depth)
-    except YolopointError as exc:
-        print(f"kitti_synth: {exc}", file=sys.stderr)
-        return 2
+        root = Path(args.out_dir)
+        with removed_on_failure(root / "sequences" / args.sequence, root / "poses" / f"{args.sequence}.txt"):
+            seq_dir = write_world(world, root, args.sequence, with_depth=args.depth)
+    except (YolopointError, OSError) as exc:
+        return report_error("kitti_synth", exc)
     print(f"kitti_synth: {frames} frames ({args.scenario}, seed {args.seed}, {world.trajectory_length_m():.1f} m) "
           f"-> {seq_dir} in {time.perf_counter() - start:.1f} s")
     return 0

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.bag import (
     COMPRESSED_FORMATS,
@@ -32,7 +33,7 @@ from yolopoint_ros.data.bag import (
 )
 from yolopoint_ros.data.kitti import IMAGE_FOLDERS, KITTI_EPOCH_S, KittiSequence
 from yolopoint_ros.data.poses import read_poses
-from yolopoint_ros.errors import BagError, DatasetError
+from yolopoint_ros.errors import BagError, ConfigError, DatasetError
 from yolopoint_ros.progress import ProgressBar
 
 CAMERA_SETS = {"gray": (0, 1), "color": (2, 3), "both": (0, 1, 2, 3)}
@@ -157,13 +158,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out: Path = args.out
     if (out.exists() or out.is_symlink()) and not args.force:
-        print(
-            f"kitti_to_bag: {out} exists; pass --force to replace it, or choose another OUT", file=sys.stderr
-        )
-        return 1
+        return report_error("kitti_to_bag", ConfigError(f"{out} exists; pass --force to replace it, or choose "
+                                                        "another OUT"), 1)
     if not np.isfinite(args.epoch_offset) or args.epoch_offset < 0:
-        print(f"kitti_to_bag: --epoch-offset {args.epoch_offset}: must be finite and >= 0", file=sys.stderr)
-        return 2
+        return report_error("kitti_to_bag", ConfigError(f"--epoch-offset {args.epoch_offset}: must be finite "
+                                                        "and >= 0"))
     try:
         sequence = KittiSequence(args.seq_dir, frames=args.frames)
         if out.resolve().is_relative_to(sequence.path.resolve()):
@@ -175,9 +174,8 @@ def main(argv: list[str] | None = None) -> int:
         started = time.monotonic()
         counts = convert(sequence, out, cameras, poses, args.storage, args.epoch_offset, args.force,
                          args.compressed)
-    except (DatasetError, BagError) as exc:
-        print(f"kitti_to_bag: {exc}", file=sys.stderr)
-        return 1
+    except (DatasetError, BagError, OSError) as exc:
+        return report_error("kitti_to_bag", exc, 1)
     except KeyboardInterrupt:
         print(f"\nkitti_to_bag: interrupted; {out} was not written", file=sys.stderr)
         return 130

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.errors import ConfigError, YolopointError
 from yolopoint_ros.features.base import Frontend
@@ -89,9 +89,8 @@ def main(argv: list[str] | None = None) -> int:
             for kind in VIEW_KINDS:
                 results.append(summary(name, kind, evaluate(frontend, sequences, kind, args.every, args.gap,
                                                             args.epsilon)))
-    except YolopointError as exc:
-        print(f"view_pair_eval: {exc}", file=sys.stderr)
-        return 2
+    except (YolopointError, OSError) as exc:
+        return report_error("view_pair_eval", exc)
     if args.json:
         print(json.dumps({"sequences": args.sequences, "every": args.every, "gap": args.gap,
                           "epsilon_px": args.epsilon, "results": results}, indent=2))

@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.errors import CheckpointError, ConfigError, YolopointError
 from yolopoint_ros.model import VARIANTS, YOLOPoint, build_model, load_checkpoint
 from yolopoint_ros.model.device import resolve_device
@@ -190,9 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         last = trainer.run()
         print(f"yolopoint_train: step {trainer.step}, loss {last.get('total', float('nan')):.4f}; "
               f"checkpoints in {args.out}")
-    except YolopointError as exc:
-        print(f"yolopoint_train: {exc}", file=sys.stderr)
-        return 2
+    except (YolopointError, OSError) as exc:
+        return report_error("yolopoint_train", exc)
     return 0
 
 

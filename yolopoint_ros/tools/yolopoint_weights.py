@@ -4,8 +4,8 @@ strip a training checkpoint down to what inference needs (how the bundled model 
 from __future__ import annotations
 
 import argparse
-import sys
 
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.errors import YolopointError
 from yolopoint_ros.model import load_checkpoint, save_checkpoint
 from yolopoint_ros.model.weights import OFFICIAL_WEIGHTS, default_cache_dir, fetch_weights
@@ -42,9 +42,8 @@ def main(argv: list[str] | None = None) -> int:
             params = sum(p.numel() for p in model.parameters())
             print(f"{meta.path}: YOLOPoint-{meta.variant.upper()}, {params:,} parameters, "
                   f"descriptor {model.descriptor_dim}, classes {list(meta.names)}, epoch {meta.epoch}")
-    except YolopointError as exc:
-        print(f"yolopoint_weights: {exc}", file=sys.stderr)
-        return 2
+    except (YolopointError, OSError) as exc:
+        return report_error("yolopoint_weights", exc)
     return 0
 
 
