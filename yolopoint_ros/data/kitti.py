@@ -202,6 +202,7 @@ class KittiSequence:
             raise DatasetError(f"{left}: folder missing; a KITTI sequence needs image_0/ (and image_1/ for stereo)")
         count = _numbered_pngs(left)
         self._folders: dict[int, Path] = {0: left}
+        self._image_sizes: dict[int, tuple[int, int]] = {}  # (height, width) per camera pair
         for cam in (1, 2, 3):
             folder = self.path / IMAGE_FOLDERS[cam]
             if folder.is_dir():
@@ -278,6 +279,11 @@ class KittiSequence:
         image = cv2.imread(str(path), flags)
         if image is None:
             raise DatasetError(f"{path}: cannot be read as an image (corrupt or not a PNG); re-extract it")
+        # One size per camera pair (gray 0/1, colour 2/3): the first image read sets it.
+        size = self._image_sizes.setdefault(cam // 2, image.shape[:2])
+        if image.shape[:2] != size:
+            raise DatasetError(f"{path}: {image.shape[1]}x{image.shape[0]} pixels, but the sequence's images of "
+                               f"cameras {cam // 2 * 2}/{cam // 2 * 2 + 1} are {size[1]}x{size[0]}; re-extract it")
         return image
 
     def depth(self, i: int, cam: int = 0) -> np.ndarray:

@@ -7,6 +7,7 @@ resumed run draws the same samples it would have drawn.
 from __future__ import annotations
 
 import os
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,7 @@ import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
 from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.train.correspondence import (
@@ -107,8 +109,12 @@ def read_points(path: Path) -> np.ndarray:
     """The pseudo ground truth `points` (K×2 (u, v)) of one image, as written by `yolopoint_train export`."""
     if not path.is_file():
         raise DatasetError(f"{path}: keypoint labels missing; run `yolopoint_train export` over these images first")
-    with np.load(path) as data:
-        points = np.asarray(data["points"], np.float32)
+    try:
+        with np.load(path) as data:
+            points = np.asarray(data["points"], np.float32)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise DatasetError(f"{path}: not a keypoint file of `yolopoint_train export` ({type(exc).__name__}: {exc}); "
+                           "export the image again") from exc
     if points.ndim != 2 or points.shape[1] != 2:
         raise DatasetError(f"{path}: `points` must be K×2 (u, v), got {points.shape}; export the image again")
     return points
@@ -119,16 +125,15 @@ def read_yolo_labels(path: Path, width: int, height: int, num_classes: int) -> n
     if not path.is_file():
         return np.zeros((0, 5), np.float32)
     rows = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in numbered_lines(path, "a YOLO label file: lines 'class cx cy w h' (normalised)"):
         fields = line.split()
         if not fields:
             continue
-        try:
-            class_id, cx, cy, w, h = int(fields[0]), *(float(v) for v in fields[1:5])
-        except (ValueError, TypeError) as exc:
-            raise DatasetError(f"{path}:{line_no}: expected 'class cx cy w h' (normalised), got {line!r}") from exc
-        if len(fields) != 5 or not 0 <= class_id < num_classes:
-            raise DatasetError(f"{path}:{line_no}: need 5 fields and a class id in 0..{num_classes - 1}: {line!r}")
+        where = f"{path}:{line_no}"
+        cx, cy, w, h = finite_numbers(fields[1:], where, 4, "'class cx cy w h' (normalised)")
+        if not fields[0].isdigit() or not 0 <= int(fields[0]) < num_classes:
+            raise DatasetError(f"{where}: the class id {fields[0]!r} must be an integer in 0..{num_classes - 1}")
+        class_id = int(fields[0])
         rows.append([class_id, (cx - w / 2) * width, (cy - h / 2) * height, (cx + w / 2) * width,
                      (cy + h / 2) * height])
     return np.array(rows, np.float32).reshape(-1, 5)
