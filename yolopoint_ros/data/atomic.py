@@ -23,13 +23,26 @@ def atomic_path(target: str | os.PathLike, suffix: str = "", clean_stale: bool =
     target.parent.mkdir(parents=True, exist_ok=True)
     if clean_stale:
         _remove_stale_partials(target)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".partial", dir=target.parent))
+    try:
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".partial",
+                                        dir=target.parent))
+    except OSError as exc:
+        raise _naming(exc, target) from exc
     tmp = tmp_dir / (target.name + suffix)
     try:
         yield tmp
         os.replace(tmp, target)
+    except OSError as exc:
+        if exc.filename is None or str(exc.filename).startswith(str(tmp_dir)):
+            raise _naming(exc, target) from exc
+        raise
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
+
+
+def _naming(exc: OSError, target: Path) -> OSError:
+    """The same error about `target`: a failed write names the file the user asked for, not our temporary."""
+    return OSError(exc.errno, exc.strerror or str(exc), str(target))
 
 
 def _remove_stale_partials(target: Path) -> None:

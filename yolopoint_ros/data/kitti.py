@@ -18,6 +18,7 @@ import numpy as np
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.data.image_file import read_image_file, write_image_file
 from yolopoint_ros.data.poses import read_poses, write_poses
 from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
@@ -276,7 +277,7 @@ class KittiSequence:
         """uint8 H×W for cameras 0/1, H×W×3 BGR for cameras 2/3."""
         path = self.image_path(i, cam)
         flags = cv2.IMREAD_GRAYSCALE if cam in (0, 1) else cv2.IMREAD_COLOR
-        image = cv2.imread(str(path), flags)
+        image = read_image_file(path, flags)
         if image is None:
             raise DatasetError(f"{path}: cannot be read as an image (corrupt or not a PNG); re-extract it")
         # One size per camera pair (gray 0/1, colour 2/3): the first image read sets it.
@@ -293,7 +294,7 @@ class KittiSequence:
         path = self.path / DEPTH_FOLDERS[cam] / f"{image_name(self._numbers[i])}.png"
         if not path.is_file():
             raise DatasetError(f"{path}: depth missing; render the sequence with `kitti_synth --depth`")
-        depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        depth = read_image_file(path)
         if depth is None or depth.dtype != np.uint16 or depth.shape != (self.camera.height, self.camera.width):
             raise DatasetError(f"{path}: not a {self.camera.width}x{self.camera.height} uint16 depth PNG; "
                                "render it again with `kitti_synth --depth`")
@@ -330,8 +331,7 @@ class KittiWriter:
         with atomic_path(target) as tmp:
             # Fast settings (run-length, level 1): encoding time would dominate synthetic rendering otherwise.
             params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
-            if not cv2.imwrite(str(tmp), image, params):
-                raise DatasetError(f"{target}: cv2.imwrite failed; check free disk space and permissions")
+            write_image_file(tmp, image, params)
         return target
 
     def write_depth(self, index: int, cam: int, depth_m: np.ndarray) -> Path:
@@ -339,8 +339,7 @@ class KittiWriter:
         target = self.path / DEPTH_FOLDERS[cam] / f"{image_name(index)}.png"
         encoded = np.rint(np.clip(depth_m, 0.0, np.iinfo(np.uint16).max / DEPTH_SCALE) * DEPTH_SCALE)
         with atomic_path(target) as tmp:
-            if not cv2.imwrite(str(tmp), encoded.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-                raise DatasetError(f"{target}: cv2.imwrite failed; check free disk space and permissions")
+            write_image_file(tmp, encoded.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 1])
         return target
 
     def write_labels(self, index: int, labels: Sequence[ObjectLabel]) -> Path:

@@ -63,9 +63,12 @@ class TrajectoryWriter:
             raise ValueError("refusing to write a non-finite pose or stamp")
         # The stamp goes first: a pose line is only ever present together with its stamp.
         for file, line in ((self._times, f"{stamp_s:.9f}\n"), (self._file, format_pose(T_world_cam) + "\n")):
-            file.write(line)
-            file.flush()
-            os.fsync(file.fileno())
+            try:
+                file.write(line)
+                file.flush()
+                os.fsync(file.fileno())
+            except OSError as exc:
+                raise OSError(exc.errno, exc.strerror, file.name) from exc
 
     def close(self) -> None:
         self._file.close()

@@ -15,6 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from yolopoint_ros.data.image_file import read_image_file
+from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
 from yolopoint_ros.features.base import Features, Frontend
 from yolopoint_ros.geometry import warp_points
@@ -72,24 +74,26 @@ def list_sequences(root: str | os.PathLike, max_sequences: int | None = None) ->
     return sorted(taken[:max_sequences])
 
 
+HOMOGRAPHY_FORMAT = "an invertible 3×3 homography: 3 lines of 3 numbers"
+
+
 def load_sequence(folder: str | os.PathLike) -> HPatchesSequence:
     """Read {1..6}.ppm and H_1_2 .. H_1_6 of one sequence folder."""
     folder = Path(folder)
     images = []
     for k in range(1, IMAGES_PER_SEQUENCE + 1):
-        image = cv2.imread(str(folder / f"{k}.ppm"), cv2.IMREAD_COLOR)
+        image = read_image_file(folder / f"{k}.ppm", cv2.IMREAD_COLOR)
         if image is None:
             raise DatasetError(f"{folder / f'{k}.ppm'} is missing or unreadable: a sequence needs 1.ppm .. 6.ppm")
         images.append(image)
     homographies = []
     for k in range(2, IMAGES_PER_SEQUENCE + 1):
         path = folder / f"H_1_{k}"
-        try:
-            H = np.loadtxt(path, dtype=np.float64)
-        except (OSError, ValueError) as exc:
-            raise DatasetError(f"{path} is missing or not a 3×3 text matrix: {exc}") from exc
-        if H.shape != (3, 3) or not np.all(np.isfinite(H)) or abs(np.linalg.det(H)) < 1e-12:
-            raise DatasetError(f"{path} must hold an invertible 3×3 homography, got shape {H.shape}")
+        rows = [finite_numbers(line.split(), f"{path}:{line_no}", 3, "a row of the 3×3 homography")
+                for line_no, line in numbered_lines(path, HOMOGRAPHY_FORMAT) if line.strip()]
+        H = np.array(rows, dtype=np.float64)
+        if H.shape != (3, 3) or abs(np.linalg.det(H)) < 1e-12:
+            raise DatasetError(f"{path}: {len(rows)} rows, or not invertible; expected {HOMOGRAPHY_FORMAT}")
         homographies.append(H)
     return HPatchesSequence(folder.name, tuple(images), tuple(homographies))
 

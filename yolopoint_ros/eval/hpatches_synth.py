@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.data.image_file import read_image_file, write_image_file
 from yolopoint_ros.errors import ConfigError, DatasetError
 from yolopoint_ros.eval.hpatches import IMAGES_PER_SEQUENCE, inside
 from yolopoint_ros.geometry import warp_points
@@ -122,7 +123,7 @@ def _read_source(source: np.ndarray | str | os.PathLike) -> np.ndarray:
     if isinstance(source, np.ndarray):
         image = source
     else:
-        image = cv2.imread(str(source), cv2.IMREAD_COLOR)
+        image = read_image_file(source, cv2.IMREAD_COLOR)
         if image is None:
             raise DatasetError(f"source image {source} cannot be read: pass a PNG/JPEG/PPM file or a uint8 array")
     if image.dtype != np.uint8 or image.ndim not in (2, 3) or min(image.shape[:2]) < 16:
@@ -181,8 +182,7 @@ def make_hpatches_like(out_dir: str | os.PathLike, num_sequences: int, seed: int
             folder = tmp / name
             folder.mkdir()
             for k, image in enumerate(images, start=1):
-                if not cv2.imwrite(str(folder / f"{k}.ppm"), image):
-                    raise DatasetError(f"cannot write {folder / f'{k}.ppm'}: check the disk and permissions")
+                write_image_file(folder / f"{k}.ppm", image)
             for k, H in enumerate(homographies, start=2):
                 np.savetxt(folder / f"H_1_{k}", H, fmt="%.12g")
             names.append(name)

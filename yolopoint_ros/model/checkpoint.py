@@ -168,5 +168,9 @@ def save_checkpoint(path: str | os.PathLike, model: YOLOPoint, names: list[str] 
         "config": {"model": {"name": "YOLOPoint", "version": model.variant}, "names": list(names)},
         **training_state,
     }
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    try:
+        with atomic_path(path) as tmp:
+            torch.save(payload, tmp)
+    except RuntimeError as exc:  # torch's zip writer reports a failed write (full disk, file-size limit) so
+        raise CheckpointError(f"{path}: cannot be written ({str(exc).split('.')[0]}); check the free disk space "
+                              "and the file-size limit (ulimit -f)") from exc

@@ -3,10 +3,15 @@ SIGINT or SIGTERM (so each one finishes its work and exits cleanly), and rclpy s
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import os
 import re
 import signal
+import sys
+import tempfile
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import rclpy
@@ -14,7 +19,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from yolopoint_ros.data.text import numbered_lines
-from yolopoint_ros.errors import BagError, ConfigError
+from yolopoint_ros.errors import BagError, ConfigError, DatasetError
 
 
 def message_class(msgtype: str) -> type:
@@ -61,15 +66,37 @@ def stop_on_signals() -> threading.Event:
 def init_ros(name: str, ros_args: list[str]) -> None:
     """rclpy.init with the `--ros-args` sections, leaving the signals to stop_on_signals; ConfigError (one line, the
     file and line) for a malformed ROS argument or params file."""
-    for params_file in _params_files(ros_args):
-        numbered_lines(Path(params_file), PARAMS_FILE_FORMAT)  # refuses a missing, unreadable or binary file
     try:
-        rclpy.init(args=[name, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as exc:  # rcl's RCLError: a malformed --ros-args section
-        raise _ros_args_error(str(exc), ros_args) from exc
+        for params_file in _params_files(ros_args):
+            numbered_lines(Path(params_file), PARAMS_FILE_FORMAT)  # refuses a missing, unreadable or binary file
+    except DatasetError as exc:
+        raise ConfigError(str(exc)) from exc
+    with _c_stderr_dropped_on_error():
+        try:
+            rclpy.init(args=[name, *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+        except RuntimeError as exc:  # rcl's RCLError: a malformed --ros-args section
+            raise _ros_args_error(str(exc), ros_args) from exc
 
 
-PARAMS_FILE_FORMAT = "a ROS 2 parameters file: YAML '<node name>:' / '  ros__parameters:' / '    name: value'"
+@contextlib.contextmanager
+def _c_stderr_dropped_on_error() -> Iterator[None]:
+    """Holds back what C code writes on file descriptor 2 meanwhile (rcl logs its refusals there before it raises),
+    and passes it on unless the block fails: a refusal is then said once, in the exception's one line."""
+    with tempfile.TemporaryFile() as held:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        held.seek(0)
+        sys.stderr.buffer.write(held.read())
+        sys.stderr.flush()
+
+
+PARAMS_FILE_FORMAT = "a ROS 2 parameters file (YAML: the node name, under it ros__parameters, under that name: value)"
 
 
 def _params_files(ros_args: list[str]) -> list[str]:
@@ -81,7 +108,8 @@ def _ros_args_error(rcl_message: str, ros_args: list[str]) -> ConfigError:
     reason = " ".join(re.sub(r", at [^,]*\.c:\d+", "", rcl_message).split())
     parsed = re.search(r"Couldn't parse params file: '--params-file (.*?)'\. Error: (.*?)\.?$", reason)
     if parsed is None:
-        return ConfigError(f"cannot use the ROS arguments {' '.join(ros_args)!r}: {reason}")
+        return ConfigError(f"cannot use the ROS arguments {' '.join(ros_args)!r}: {reason}; write -p NAME:=VALUE, "
+                           "-r FROM:=TO, --params-file FILE (ros2 run --help)")
     path, detail = parsed.groups()
     line = re.search(r"(?:at|near) line (\d+)", detail)
     where = f"{path}:{line.group(1)}" if line and line.group(1) != "0" else path

@@ -21,7 +21,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import PointCloud2
 
-from yolopoint_ros.cli import report_error
+from yolopoint_ros.cli import check_output_path, report_error
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.ply import write_ply
 from yolopoint_ros.errors import ConfigError, ExtrapolationError, InputError, TransformUnavailableError
@@ -61,6 +61,7 @@ class MapOptions:
                 raise ConfigError(f"{flag} {value}: must be positive seconds")
         if self.queue_size < 1:
             raise ConfigError(f"--queue-size {self.queue_size}: must be at least 1 cloud")
+        check_output_path(self.out, folder=True)
 
 
 @dataclass

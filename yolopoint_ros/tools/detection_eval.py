@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from yolopoint_ros.classes import KITTI_CLASSES
-from yolopoint_ros.cli import report_error
+from yolopoint_ros.cli import check_output_path, report_error
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.kitti import LABEL_FOLDER, KittiSequence
 from yolopoint_ros.errors import ConfigError, DatasetError, YolopointError
@@ -105,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--min-height {args.min_height}: use a height in pixels >= 0")
 
     try:
+        if args.json:
+            check_output_path(args.json)
         sequences = open_sequences(args.seq_dirs, args.every)
         # An AP curve needs the weak boxes too: the frontend's deployed threshold would cut it off early.
         frontend = make_frontend("yolopoint", weights=args.weights, device=args.device,

@@ -9,7 +9,6 @@ import json
 from collections.abc import Callable
 
 from yolopoint_ros.cli import report_error
-from yolopoint_ros.data.atomic import removed_on_failure
 from yolopoint_ros.errors import YolopointError
 from yolopoint_ros.eval.hpatches import (
     MATCHING,
@@ -53,9 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.make_synthetic:
-            with removed_on_failure(args.make_synthetic):
-                folders = make_hpatches_like(args.make_synthetic, args.sequences, args.seed, args.source_images,
-                                             tuple(args.image_size))
+            folders = make_hpatches_like(args.make_synthetic, args.sequences, args.seed, args.source_images,
+                                         tuple(args.image_size))
             print(f"hpatches_eval: wrote {len(folders)} sequences to {args.make_synthetic}")
             return 0
         if not args.folder:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import sys
 from pathlib import Path
 
@@ -185,10 +186,16 @@ def main(argv: list[str] | None = None) -> int:
             count = run_export(args)
             print(f"yolopoint_train: pseudo ground truth of {count} images in {args.out}")
             return 0
-        trainer = run_shapes(args) if args.command == "shapes" else run_joint(args)
-        if args.resume:
-            trainer.resume()
-        last = trainer.run()
+        new_run = not args.out.exists()
+        try:
+            trainer = run_shapes(args) if args.command == "shapes" else run_joint(args)
+            if args.resume:
+                trainer.resume()
+            last = trainer.run()
+        except Exception:
+            if new_run and not any(args.out.glob("*.pth.tar")):  # a run that failed before its first checkpoint
+                shutil.rmtree(args.out, ignore_errors=True)
+            raise
         print(f"yolopoint_train: step {trainer.step}, loss {last.get('total', float('nan')):.4f}; "
               f"checkpoints in {args.out}")
     except (YolopointError, OSError) as exc:

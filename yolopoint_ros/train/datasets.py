@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.data.image_file import read_image_file
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
@@ -76,7 +77,7 @@ def photometric_augment(rng: np.random.Generator, image: np.ndarray) -> np.ndarr
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """An image file as uint8 BGR H×W×3 (grey files are repeated into three channels)."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    image = read_image_file(path, cv2.IMREAD_COLOR)
     if image is None:
         raise DatasetError(f"{path}: cannot be read as an image (corrupt or unsupported); remove or replace it")
     return image

@@ -1,0 +1,133 @@
+"""Every console script of setup.py, each in its own process as a user runs it, refuses each kind of bad input of
+the corpus (test/bad_input.py) with a non-zero exit, one stderr line naming the file (and line) and no traceback,
+and leaves nothing behind. Cases run a few at a time; a console script without cases fails the coverage test."""
+
+from __future__ import annotations
+
+import os
+import re
+import resource
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from bad_input import CASES, FULL_DISK_BYTES, KINDS, REPO, Case, build_corpus, cases_by_command, console_scripts
+
+# The lines of the tools' ProgressBar off a terminal ("label [####....] 2/4 frames ..."): not part of a refusal.
+PROGRESS_LINE = re.compile(r"^[\w ]*\[[#.]+\] \d+/\d+ ")
+WORKERS = 3  # the cases mostly wait for interpreter start-up; more would only queue on a 2-core machine
+TIMEOUT_S = 90
+# Root reads and writes whatever the file modes say, so the cases that rely on them cannot fail for root (and a
+# child run as another user cannot start: the interpreter of a venv under /root is out of its reach).
+ROOT_SKIP = "run as root, which file modes do not stop: run the tests as a normal user to cover this case"
+
+
+@dataclass(frozen=True)
+class Outcome:
+    returncode: int
+    stderr: str
+    names: str
+    scratch_before: dict
+    scratch_after: dict
+    seconds: float
+
+
+def _file_modes_apply() -> bool:
+    """Whether this process is refused what file modes forbid: root reads and writes regardless of them."""
+    return os.geteuid() != 0
+
+
+def _tree(folder: Path) -> dict[str, tuple[str, int]]:
+    """relative path -> (kind, size) of everything under `folder`."""
+    return {str(p.relative_to(folder)): ("dir" if p.is_dir() else "file", 0 if p.is_dir() else p.stat().st_size)
+            for p in folder.rglob("*")}
+
+
+def _scratch(folder: Path) -> Path:
+    """The case's output folder: a file, a read-only folder and an existing output for the cases to aim at."""
+    folder.mkdir()
+    (folder / "a_file").write_text("a file, not a folder\n")
+    (folder / "existing").mkdir()
+    (folder / "existing" / "data").write_text("an earlier output\n")
+    (folder / "readonly").mkdir()
+    (folder / "readonly").chmod(0o555)
+    return folder
+
+
+def _command(case: Case) -> list[str]:
+    """The console script as its entry-point wrapper runs it: sys.argv[0] is the script's name."""
+    module, function = console_scripts()[case.command].split(":")
+    launcher = (f"import sys; sys.argv[0] = {case.command!r}; from {module} import {function}; "
+                f"sys.exit({function}())")
+    return [sys.executable, "-c", launcher]
+
+
+def _run(case: Case, corpus: dict[str, str], shared: Path, index: int) -> Outcome:
+    out = _scratch(shared / "cases" / str(index))
+    values = {**corpus, "out": str(out)}
+    names = case.names.format(**values)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
+           "ROS_LOG_DIR": str(shared / "ros_log")}
+
+    def limit_file_size() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (FULL_DISK_BYTES, FULL_DISK_BYTES))
+
+    before = _tree(out)
+    started = time.monotonic()
+    try:
+        result = subprocess.run([*_command(case), *shlex.split(case.args.format(**values))], env=env, text=True,
+                                capture_output=True, timeout=TIMEOUT_S, stdin=subprocess.DEVNULL,
+                                preexec_fn=limit_file_size if case.full_disk else None)
+        returncode, stderr = result.returncode, result.stderr
+    except subprocess.TimeoutExpired as exc:
+        returncode, stderr = -1, f"timed out after {TIMEOUT_S} s: {exc.stderr}"
+    return Outcome(returncode, stderr, names, before, _tree(out), time.monotonic() - started)
+
+
+@pytest.fixture(scope="module")
+def outcomes(request) -> dict[str, Outcome]:
+    """The outcome of every selected case, run WORKERS at a time."""
+    selected = [item.callspec.params["case"] for item in request.session.items
+                if getattr(item, "callspec", None) and "case" in item.callspec.params
+                and (_file_modes_apply() or not item.callspec.params["case"].unprivileged)]
+    shared = Path(tempfile.mkdtemp(prefix="bad_input_"))
+    (shared / "cases").mkdir()
+    corpus = build_corpus(shared / "corpus")
+    corpus_before = _tree(shared / "corpus")
+    with ThreadPoolExecutor(WORKERS) as pool:
+        futures = {case.id: pool.submit(_run, case, corpus, shared, i) for i, case in enumerate(selected)}
+        results = {case_id: future.result() for case_id, future in futures.items()}
+    assert _tree(shared / "corpus") == corpus_before, "a case changed the corpus"
+    slowest = sorted(results.items(), key=lambda item: -item[1].seconds)[:5]
+    print("slowest bad-input cases: " + "; ".join(f"{case_id} {o.seconds:.1f} s" for case_id, o in slowest))
+    subprocess.run(["chmod", "-R", "u+rwX", str(shared)], check=True)
+    subprocess.run(["rm", "-rf", str(shared)], check=True)
+    return results
+
+
+@pytest.mark.parametrize("case", CASES, ids=[case.id for case in CASES])
+def test_bad_input_is_refused_in_one_line_naming_the_file_and_leaves_nothing(case: Case, outcomes):
+    if case.unprivileged and not _file_modes_apply():
+        pytest.skip(ROOT_SKIP)
+    outcome = outcomes[case.id]
+    lines = [line for line in outcome.stderr.strip().splitlines() if not PROGRESS_LINE.match(line)]
+    assert outcome.returncode > 0, (outcome.returncode, outcome.stderr[-3000:])
+    assert "Traceback" not in outcome.stderr and len(lines) == 1, outcome.stderr[-3000:]
+    prog, _, message = lines[0].partition(": error: ")
+    assert prog.isidentifier() and message, lines[0]
+    assert outcome.names in message, (outcome.names, lines[0])
+    assert outcome.scratch_after == outcome.scratch_before, "partial output left behind"
+
+
+def test_every_console_script_has_cases_of_known_kinds():
+    table, scripts = cases_by_command(), set(console_scripts())
+    assert set(table) == scripts, f"cases of commands that setup.py lacks: {set(table) - scripts}"
+    assert [name for name, cases in table.items() if not cases] == [], "console scripts without bad-input cases"
+    assert {case.kind for case in CASES} <= set(KINDS)
+    assert len({case.id for case in CASES}) == len(CASES), "two cases with the same command and arguments"
