@@ -45,13 +45,15 @@ class Case:
     names: str
     full_disk: bool = False
     unprivileged: bool = False
+    keeps: str = ""  # outputs written as the run goes, which may stay: the harness checks they hold whole lines
 
     @property
     def id(self) -> str:
         return f"{self.command}: {self.kind}: {self.args}"
 
 
-SEQ_ARGS = "{seq} --output {out}/t.txt --frontend orb"  # vo_offline on a variant replaces {seq}
+# Trajectories are flushed per frame (ARCHITECTURE.md, Files): a run that stops keeps its finished frames, whole lines.
+TRAJECTORY = "{out}/t.txt {out}/t_times.txt"
 CASES: tuple[Case, ...] = (
     # kitti_eval: pose files, stamps files, the plot
     Case("kitti_eval", "missing path", "--gt {poses} --est {missing}", "{missing}: not found"),
@@ -103,13 +105,13 @@ CASES: tuple[Case, ...] = (
     Case("kitti_to_bag", "full disk", "{seq} {out}/bag", "{out}/bag", full_disk=True),
     # vo_offline: the sequence's files, labels, weights, the trajectory
     Case("vo_offline", "wrong column count", "{seq_labels_columns} --output {out}/t.txt --frontend orb --boxes gt",
-         "{seq_labels_columns}/labels/000001.txt:1: 6 values"),
+         "{seq_labels_columns}/labels/000001.txt:1: 6 values", keeps=TRAJECTORY),
     Case("vo_offline", "non-finite value", "{seq_labels_nan} --output {out}/t.txt --frontend orb --boxes gt",
-         "{seq_labels_nan}/labels/000002.txt:1"),
+         "{seq_labels_nan}/labels/000002.txt:1", keeps=TRAJECTORY),
     Case("vo_offline", "binary garbage", "{seq_labels_binary} --output {out}/t.txt --frontend orb --boxes gt",
-         "{seq_labels_binary}/labels/000000.txt:1"),
+         "{seq_labels_binary}/labels/000000.txt:1", keeps=TRAJECTORY),
     Case("vo_offline", "wrong image size", "{seq_image_size} --output {out}/t.txt --frontend orb",
-         "{seq_image_size}/image_1/000001.png"),
+         "{seq_image_size}/image_1/000001.png", keeps=TRAJECTORY),
     Case("vo_offline", "binary garbage", "{seq} --output {out}/t.txt --weights {garbage}",
          "{garbage}: not a readable torch checkpoint"),
     Case("vo_offline", "truncated file", "{seq} --output {out}/t.txt --weights {weights_truncated}",
@@ -118,7 +120,8 @@ CASES: tuple[Case, ...] = (
     Case("vo_offline", "output under a file", "{seq} --output {out}/a_file/t.txt --frontend orb", "{out}/a_file"),
     Case("vo_offline", "output in a read-only folder", "{seq} --output {out}/readonly/t.txt --frontend orb",
          "{out}/readonly", unprivileged=True),
-    Case("vo_offline", "full disk", "{seq} --output {out}/t.txt --frontend orb", "File too large", full_disk=True),
+    Case("vo_offline", "full disk", "{seq} --output {out}/t.txt --frontend orb", "{out}/t.txt: File too large",
+         full_disk=True, keeps=TRAJECTORY),
     # hpatches_eval
     Case("hpatches_eval", "missing path", "{missing} --frontend orb", "{missing} does not exist"),
     Case("hpatches_eval", "binary garbage", "{hpatches_h_binary} --frontend orb", "H_1_2:1: not a text file"),

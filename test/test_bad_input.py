@@ -36,6 +36,7 @@ class Outcome:
     scratch_before: dict
     scratch_after: dict
     seconds: float
+    kept: dict[str, str]  # the text of each output the case keeps by design (Case.keeps) that is there
 
 
 def _file_modes_apply() -> bool:
@@ -87,7 +88,9 @@ def _run(case: Case, corpus: dict[str, str], shared: Path, index: int) -> Outcom
         returncode, stderr = result.returncode, result.stderr
     except subprocess.TimeoutExpired as exc:
         returncode, stderr = -1, f"timed out after {TIMEOUT_S} s: {exc.stderr}"
-    return Outcome(returncode, stderr, names, before, _tree(out), time.monotonic() - started)
+    kept = {str(Path(path).relative_to(out)): Path(path).read_text() for path in case.keeps.format(**values).split()
+            if Path(path).is_file()}
+    return Outcome(returncode, stderr, names, before, _tree(out), time.monotonic() - started, kept)
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +125,11 @@ def test_bad_input_is_refused_in_one_line_naming_the_file_and_leaves_nothing(cas
     prog, _, message = lines[0].partition(": error: ")
     assert prog.isidentifier() and message, lines[0]
     assert outcome.names in message, (outcome.names, lines[0])
-    assert outcome.scratch_after == outcome.scratch_before, "partial output left behind"
+    left = {path for path, entry in outcome.scratch_after.items() if outcome.scratch_before.get(path) != entry}
+    assert left <= set(outcome.kept), f"partial output left behind: {sorted(left)}"
+    for path, text in outcome.kept.items():
+        fields = {len(line.split()) for line in text.splitlines()}
+        assert (text == "" or text.endswith("\n")) and len(fields) <= 1, f"{path} ends in a cut line: {text!r}"
 
 
 def test_every_console_script_has_cases_of_known_kinds():

@@ -106,8 +106,19 @@ def test_file_needing_arbitrary_unpickling_is_refused(tmp_path, model_n):
         load_checkpoint(path)
     plain = tmp_path / "plain.pkl"
     plain.write_bytes(pickle.dumps(_RunsCode(), protocol=2))
-    with pytest.raises(CheckpointError, match="plain.pkl"):
+    with pytest.raises(CheckpointError, match="plain.pkl: refused, the file needs arbitrary unpickling"):
         load_checkpoint(plain)
+
+
+@pytest.mark.parametrize("content", [bytes(np.random.default_rng(0).integers(0, 256, 4096, np.uint8)),
+                                     b"P0: 1 2 3\n" * 20, pickle.dumps([1.0, 2.0]), b""],
+                         ids=["random bytes", "text", "a pickle without code", "empty"])
+def test_corrupt_or_foreign_files_are_not_called_code_running_pickles(tmp_path, content):
+    path = tmp_path / "weights.pth.tar"
+    path.write_bytes(content)
+    with pytest.raises(CheckpointError, match="weights.pth.tar: not a readable torch checkpoint") as refused:
+        load_checkpoint(path)
+    assert "arbitrary" not in str(refused.value)
 
 
 def test_not_a_checkpoint_is_refused(tmp_path):

@@ -116,7 +116,7 @@ def test_truncated_bag_player_publishes_every_readable_message_then_fails_naming
         rc, out, err = run_player([str(bag), "--wait-for-subscribers", "--rate", "20"], recorder)
         wait_for(lambda: recorder.count("/camera/image_raw") >= len(readable), what="every readable image")
         assert rc == 1
-        assert f"bag_player: {bag}: bag is truncated or corrupt" in err
+        assert f"bag_player: error: {bag}: bag is truncated or corrupt" in err
         assert printed_counts(out)["/camera/image_raw"] == len(readable)
         assert same_cdr(recorder.received["/camera/image_raw"], readable)
     finally:

@@ -495,12 +495,11 @@ def test_corrupt_truncated_and_code_running_weights_are_refused_and_nothing_runs
         code = vo_node_main(["--ros-args", "-p", "frontend:=yolopoint", "-p", f"weights:={path}",
                              "-p", "device:=cpu", "-p", "mode:=mono"])
         stderr = capsys.readouterr().err
-        assert code == 2 and f"vo_node: {path}: " in stderr, (name, stderr[-2000:])
+        assert code == 2 and f"vo_node: error: {path}: " in stderr, (name, stderr[-2000:])
         unsafe, unreadable = "refused, the file needs arbitrary unpickling", "not a readable torch checkpoint"
-        # Random bytes look like an unknown pickle opcode to torch: either refusal is right for them.
-        expected = {"pickle": (unsafe,), "torch_zip": (unsafe,), "corrupt": (unsafe, unreadable)}.get(
-            name, (unreadable,))
-        assert any(text in stderr for text in expected), (name, stderr[-2000:])
+        # Random bytes are no pickle: corrupt, not unsafe.
+        expected = unsafe if name in ("pickle", "torch_zip") else unreadable
+        assert expected in stderr, (name, stderr[-2000:])
     assert not marker.exists()
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import TextIO
+from typing import BinaryIO
 
 import numpy as np
 
@@ -48,26 +48,33 @@ class TrajectoryWriter:
     """Appends one KITTI pose line per frame, and its stamp to times_path_for(path), flushing both.
 
     A killed run keeps every finished frame; the stamps let an evaluation pair poses with ground truth
-    even when frames were dropped.
+    even when frames were dropped. A write that fails (full disk) is undone, so the files never end in a cut line.
     """
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self.times_path = times_path_for(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: TextIO = open(self.path, "w")  # noqa: SIM115 (lives as long as the writer)
-        self._times: TextIO = open(self.times_path, "w")  # noqa: SIM115
+        # Unbuffered: each line reaches the file at once, and a failed one can be cut off again.
+        self._file: BinaryIO = open(self.path, "wb", buffering=0)  # noqa: SIM115 (lives as long as the writer)
+        self._times: BinaryIO = open(self.times_path, "wb", buffering=0)  # noqa: SIM115
 
     def write(self, T_world_cam: np.ndarray, stamp_s: float) -> None:
         if not np.all(np.isfinite(T_world_cam)) or not np.isfinite(stamp_s):
             raise ValueError("refusing to write a non-finite pose or stamp")
         # The stamp goes first: a pose line is only ever present together with its stamp.
-        for file, line in ((self._times, f"{stamp_s:.9f}\n"), (self._file, format_pose(T_world_cam) + "\n")):
+        lines = ((self._times, f"{stamp_s:.9f}\n"), (self._file, format_pose(T_world_cam) + "\n"))
+        ends = [file.tell() for file, _ in lines]
+        for file, line in lines:
             try:
-                file.write(line)
-                file.flush()
+                data = memoryview(line.encode())
+                while data:
+                    data = data[file.write(data):]
                 os.fsync(file.fileno())
             except OSError as exc:
+                for (undone, _), end in zip(lines, ends, strict=True):
+                    os.ftruncate(undone.fileno(), end)
+                    undone.seek(end)
                 raise OSError(exc.errno, exc.strerror, file.name) from exc
 
     def close(self) -> None:

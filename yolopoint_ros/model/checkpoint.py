@@ -57,7 +57,7 @@ def _read(path: Path) -> object:
         with torch.serialization.safe_globals(_SAFE_NUMPY_GLOBALS), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch's notes on pickle protocols: the refusal below says it all
             return torch.load(path, map_location="cpu", weights_only=True)
-    except OSError as exc:
+    except PermissionError as exc:
         raise CheckpointError(f"{path}: cannot be read ({exc.strerror}); check its permissions") from exc
     except pickle.UnpicklingError as exc:
         if _needs_code(path, exc):

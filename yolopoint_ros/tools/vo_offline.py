@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from yolopoint_ros.cli import report_error
-from yolopoint_ros.data.atomic import atomic_path, removed_on_failure
+from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.kitti import KittiSequence
-from yolopoint_ros.data.poses import TrajectoryWriter, times_path_for
+from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, DatasetError, YolopointError
 from yolopoint_ros.features.factory import DEFAULT_FRONTEND, FRONTENDS, make_frontend
 from yolopoint_ros.features.yolopoint_config import parse_settings
@@ -106,16 +106,15 @@ def run(args: argparse.Namespace) -> int:
           f"sequence {sequence.path} ({len(sequence)} frames)")
 
     results = []
-    with removed_on_failure(args.output, times_path_for(args.output)):
-        with TrajectoryWriter(args.output) as trajectory:
-            progress = ProgressBar(len(sequence), "vo_offline", "frames", enabled=not args.no_progress)
-            for i in range(len(sequence)):
-                result = vo.process(kitti_frame(sequence, i, stereo), None if gt_steps is None else gt_steps[i])
-                trajectory.write(result.T_world_cam, result.stamp_s)
-                results.append(_row(result))
-                progress.update(i + 1)
-        if args.timings:
-            write_timings(args.timings, results)
+    with TrajectoryWriter(args.output) as trajectory:
+        progress = ProgressBar(len(sequence), "vo_offline", "frames", enabled=not args.no_progress)
+        for i in range(len(sequence)):
+            result = vo.process(kitti_frame(sequence, i, stereo), None if gt_steps is None else gt_steps[i])
+            trajectory.write(result.T_world_cam, result.stamp_s)
+            results.append(_row(result))
+            progress.update(i + 1)
+    if args.timings:
+        write_timings(args.timings, results)
     _print_summary(results, args.output)
     return 0
 
