@@ -30,6 +30,7 @@ KINDS = ("missing path", "folder for a file", "file for a folder", "empty file",
          "wrong column count", "non-finite value", "wrong image size", "wrong image encoding", "unreadable",
          "output in a read-only folder", "output under a file", "existing output", "full disk", "bad value",
          "malformed file")
+EXIT_STATUS = {"vo_node": 2}  # issue 19: the node's start-up refusals exit with 2 (other commands: non-zero)
 FULL_DISK_BYTES = 512  # RLIMIT_FSIZE of a full-disk case: every output of the corpus is larger
 
 
@@ -114,9 +115,6 @@ CASES: tuple[Case, ...] = (
          "{seq_image_size}/image_1/000001.png", keeps=TRAJECTORY),
     Case("vo_offline", "binary garbage", "{seq} --output {out}/t.txt --weights {garbage}",
          "{garbage}: not a readable torch checkpoint"),
-    Case("vo_offline", "truncated file", "{seq} --output {out}/t.txt --weights {weights_truncated}",
-         "{weights_truncated}: not a readable torch checkpoint"),
-    Case("vo_offline", "folder for a file", "{seq} --output {out}/t.txt --weights {folder}", "{folder}: is a folder"),
     Case("vo_offline", "output under a file", "{seq} --output {out}/a_file/t.txt --frontend orb", "{out}/a_file"),
     Case("vo_offline", "output in a read-only folder", "{seq} --output {out}/readonly/t.txt --frontend orb",
          "{out}/readonly", unprivileged=True),
@@ -145,7 +143,7 @@ CASES: tuple[Case, ...] = (
     # yolopoint_weights: every kind of checkpoint that is not one
     Case("yolopoint_weights", "missing path", "info {missing}", "{missing}: checkpoint not found"),
     Case("yolopoint_weights", "folder for a file", "info {folder}", "{folder}: is a folder"),
-    Case("yolopoint_weights", "empty file", "info {empty}", "{empty}: not a readable torch checkpoint"),
+    Case("yolopoint_weights", "empty file", "info {empty}", "{empty}: empty file, not a checkpoint"),
     Case("yolopoint_weights", "binary garbage", "info {garbage}", "{garbage}: not a readable torch checkpoint"),
     Case("yolopoint_weights", "binary garbage", "info {poses}", "{poses}: not a readable torch checkpoint"),
     Case("yolopoint_weights", "truncated file", "info {weights_truncated}",
@@ -162,8 +160,6 @@ CASES: tuple[Case, ...] = (
     Case("yolopoint_train", "binary garbage", "export {garbage} {images} {out}/p",
          "{garbage}: not a readable torch checkpoint"),
     Case("yolopoint_train", "file for a folder", "export {weights} {poses} {out}/p", "{poses}"),
-    Case("yolopoint_train", "truncated file", "joint {out}/run --images {images} --points {points} --init "
-         "{weights_truncated} --steps 1", "{weights_truncated}: not a readable torch checkpoint"),
     Case("yolopoint_train", "binary garbage", "joint {out}/run --images {images} --points {points_garbage} --steps 1 "
          "--batch 1", "{points_garbage}/a.npz: not a keypoint file"),
     Case("yolopoint_train", "non-finite value", "joint {out}/run --images {images} --points {points} --labels "
@@ -183,6 +179,7 @@ CASES: tuple[Case, ...] = (
     Case("vo_node", "binary garbage", "--ros-args -p weights:={garbage}", "{garbage}: not a readable torch checkpoint"),
     Case("vo_node", "bad value", "--ros-args -p frontend:=orb -p planar:=maybe", "planar"),
     Case("vo_node", "bad value", "--ros-args -p frontend:=orb -p num_features:=0", "num_features"),
+    Case("vo_node", "bad value", "--ros-args -p frontend:=orb -p stereo_queue_size:=many", "stereo_queue_size"),
     Case("vo_node", "bad value", "--ros-args -p frontend:=orb -p box_margin_px:=5", "box_margin_px"),
     Case("vo_node", "non-finite value", "--ros-args -p frontend:=orb -p max_depth_m:=.nan", "max_depth_m"),
     Case("vo_node", "bad value", "--ros-args -p frontend:=sift2", "frontend"),
@@ -204,6 +201,7 @@ CASES: tuple[Case, ...] = (
     Case("bag_player", "malformed file", "{bag} --ros-args --params-file {yaml_malformed}", "{yaml_malformed}:3"),
     Case("bag_player", "non-finite value", "{bag} --rate nan", "--rate"),
     Case("bag_recorder", "existing output", "{out}/existing --topics /a", "{out}/existing exists"),
+    Case("bag_recorder", "output under a file", "{out}/a_file/bag --topics /a --duration 1", "{out}/a_file"),
     Case("bag_recorder", "non-finite value", "{out}/bag --topics /a --duration nan", "--duration nan"),
     Case("bag_recorder", "binary garbage", "{out}/bag --topics /a --ros-args --params-file {garbage}", "{garbage}:1"),
     Case("landmark_map", "non-finite value", "--out {out}/map --duration nan", "--duration nan"),

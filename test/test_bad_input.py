@@ -17,7 +17,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from bad_input import CASES, FULL_DISK_BYTES, KINDS, REPO, Case, build_corpus, cases_by_command, console_scripts
+from bad_input import (
+    CASES,
+    EXIT_STATUS,
+    FULL_DISK_BYTES,
+    KINDS,
+    REPO,
+    Case,
+    build_corpus,
+    cases_by_command,
+    console_scripts,
+)
 
 # The lines of the tools' ProgressBar off a terminal ("label [####....] 2/4 frames ..."): not part of a refusal.
 PROGRESS_LINE = re.compile(r"^[\w ]*\[[#.]+\] \d+/\d+ ")
@@ -120,7 +130,8 @@ def test_bad_input_is_refused_in_one_line_naming_the_file_and_leaves_nothing(cas
         pytest.skip(ROOT_SKIP)
     outcome = outcomes[case.id]
     lines = [line for line in outcome.stderr.strip().splitlines() if not PROGRESS_LINE.match(line)]
-    assert outcome.returncode > 0, (outcome.returncode, outcome.stderr[-3000:])
+    assert outcome.returncode == EXIT_STATUS.get(case.command, outcome.returncode) > 0, (outcome.returncode,
+                                                                                       outcome.stderr[-3000:])
     assert "Traceback" not in outcome.stderr and len(lines) == 1, outcome.stderr[-3000:]
     prog, _, message = lines[0].partition(": error: ")
     assert prog.isidentifier() and message, lines[0]

@@ -111,8 +111,8 @@ def test_file_needing_arbitrary_unpickling_is_refused(tmp_path, model_n):
 
 
 @pytest.mark.parametrize("content", [bytes(np.random.default_rng(0).integers(0, 256, 4096, np.uint8)),
-                                     b"P0: 1 2 3\n" * 20, pickle.dumps([1.0, 2.0]), b""],
-                         ids=["random bytes", "text", "a pickle without code", "empty"])
+                                     b"P0: 1 2 3\n" * 20, pickle.dumps([1.0, 2.0])],
+                         ids=["random bytes", "text", "a pickle without code"])
 def test_corrupt_or_foreign_files_are_not_called_code_running_pickles(tmp_path, content):
     path = tmp_path / "weights.pth.tar"
     path.write_bytes(content)

@@ -13,9 +13,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-
-from yolopoint_ros.features.postprocess import box_iou
 
 # COCO's recall points 0, 0.01, ..., 1 (pycocotools' recThrs); VOC 2007's 11 points would be coarser.
 RECALL_POINTS = np.linspace(0.0, 1.0, 101)
@@ -78,6 +75,10 @@ def _match_image(detections: np.ndarray, ground_truth: np.ndarray, iou_threshold
     ignored_gt = _heights(ground_truth) < min_gt_height_px
     matched = np.zeros(len(ground_truth), dtype=bool)
     if len(ground_truth) and len(detections):
+        import torch  # here, so that detection_eval checks its inputs before torch loads
+
+        from yolopoint_ros.features.postprocess import box_iou
+
         ious = box_iou(torch.from_numpy(detections[:, :4]), torch.from_numpy(ground_truth[:, :4])).numpy()
     else:
         ious = np.zeros((len(detections), len(ground_truth)), np.float32)

@@ -53,6 +53,8 @@ def _read(path: Path) -> object:
         raise CheckpointError(f"{path}: is a folder; pass a YOLOPoint .pth.tar file")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found; pass an existing YOLOPoint .pth.tar file")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"{path}: empty file, not a checkpoint; download or save it again")
     try:
         with torch.serialization.safe_globals(_SAFE_NUMPY_GLOBALS), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch's notes on pickle protocols: the refusal below says it all
@@ -172,5 +174,5 @@ def save_checkpoint(path: str | os.PathLike, model: YOLOPoint, names: list[str] 
         with atomic_path(path) as tmp:
             torch.save(payload, tmp)
     except RuntimeError as exc:  # torch's zip writer reports a failed write (full disk, file-size limit) so
-        raise CheckpointError(f"{path}: cannot be written ({str(exc).split('.')[0]}); check the free disk space "
+        raise CheckpointError(f"{path}: cannot be written (torch's writer failed); check the free disk space "
                               "and the file-size limit (ulimit -f)") from exc

@@ -624,6 +624,8 @@ def main(argv: list[str] | None = None) -> int:
         integer_for_float = isinstance(exc, InvalidParameterTypeException) and (
             "of type 'INTEGER', expecting type 'DOUBLE'" in str(exc))
         hint = " (floating-point parameters need a decimal point, e.g. 5.0)" if integer_for_float else ""
+        if isinstance(exc, ParameterException):
+            hint += "; give a value of the parameter's type and range (vo_node --help lists them)"
         return report_error("vo_node", ConfigError(f"{exc}{hint}") if hint else exc)
     finally:
         if node is not None:

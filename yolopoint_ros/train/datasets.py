@@ -114,8 +114,9 @@ def read_points(path: Path) -> np.ndarray:
         with np.load(path) as data:
             points = np.asarray(data["points"], np.float32)
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
-        raise DatasetError(f"{path}: not a keypoint file of `yolopoint_train export` ({type(exc).__name__}: {exc}); "
-                           "export the image again") from exc
+        reason = f"{type(exc).__name__}: {str(exc).split('.')[0]}"
+        raise DatasetError(f"{path}: not a keypoint file of `yolopoint_train export` ({reason}); export the image "
+                           "again") from exc
     if points.ndim != 2 or points.shape[1] != 2:
         raise DatasetError(f"{path}: `points` must be K×2 (u, v), got {points.shape}; export the image again")
     return points
