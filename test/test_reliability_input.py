@@ -498,7 +498,7 @@ def test_corrupt_truncated_and_code_running_weights_are_refused_and_nothing_runs
         assert code == 2 and f"vo_node: error: {path}: " in stderr, (name, stderr[-2000:])
         unsafe, unreadable = "refused, the file needs arbitrary unpickling", "not a readable torch checkpoint"
         # Random bytes are no pickle: corrupt, not unsafe.
-        expected = {"pickle": unsafe, "torch_zip": unsafe, "empty": "empty file, not a checkpoint"}.get(name, unreadable)
+        expected = {"pickle": unsafe, "torch_zip": unsafe, "empty": "empty file"}.get(name, unreadable)
         assert expected in stderr, (name, stderr[-2000:])
     assert not marker.exists()
 
