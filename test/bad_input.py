@@ -1,9 +1,10 @@
 """The bad-input corpus: broken files made from a small valid world, and the cases that give them to the console
 scripts of setup.py. Adding a case is one line in CASES; `python test/bad_input.py` lists the cases per command.
 
-A case's arguments name corpus files as {placeholders} (CORPUS_FILES); {out} is the case's own scratch folder,
-which holds `a_file` (a file where a folder is expected), `readonly/` (a folder nobody may write) and `existing/`
-(an output that exists), and must look the same after the case: a refusal leaves nothing behind.
+A case's arguments name corpus files as {placeholders} (the names build_corpus returns); {out} is the case's own
+scratch folder, which holds `a_file` (a file where a folder is expected), `readonly/` (a folder without write
+permission) and `existing/` (an output that exists), and must look the same after the case: a refusal leaves
+nothing behind.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ FULL_DISK_BYTES = 512  # RLIMIT_FSIZE of a full-disk case: every output of the c
 @dataclass(frozen=True)
 class Case:
     """One refusal: `command ARGS` must exit non-zero with one stderr line that holds `names` (the file, and
-    `:line` where there is one). `full_disk` runs it under a file-size limit; `unprivileged` cases rely on file
+    `:line` where there is one). `full_disk` runs it under a file-size limit; `file_modes` cases rely on file
     modes, which root ignores."""
 
     command: str
@@ -45,7 +46,7 @@ class Case:
     args: str
     names: str
     full_disk: bool = False
-    unprivileged: bool = False
+    file_modes: bool = False
     keeps: str = ""  # outputs written as the run goes, which may stay: the harness checks they hold whole lines
 
     @property
@@ -70,10 +71,10 @@ CASES: tuple[Case, ...] = (
     Case("kitti_eval", "non-finite value", "--gt {poses} --est {poses} --gt-times {times} --est-times {times_nan}",
          "{times_nan}:2"),
     Case("kitti_eval", "unreadable", "--gt {poses} --est {unreadable}", "{unreadable}: cannot be read",
-         unprivileged=True),
+         file_modes=True),
     Case("kitti_eval", "output under a file", "--gt {poses} --est {poses} --plot {out}/a_file/p.png", "{out}/a_file"),
     Case("kitti_eval", "output in a read-only folder", "--gt {poses} --est {poses} --plot {out}/readonly/p.png",
-         "{out}/readonly", unprivileged=True),
+         "{out}/readonly", file_modes=True),
     Case("kitti_eval", "full disk", "--gt {poses} --est {poses} --plot {out}/p.png", "File too large",
          full_disk=True),
     # kitti_synth
@@ -81,7 +82,7 @@ CASES: tuple[Case, ...] = (
     Case("kitti_synth", "non-finite value", "{out}/w --trajectory {poses_nan}", "{poses_nan}:2"),
     Case("kitti_synth", "file for a folder", "{out}/a_file --frames 2 --size 96x64", "{out}/a_file"),
     Case("kitti_synth", "output in a read-only folder", "{out}/readonly/w --frames 2 --size 96x64", "{out}/readonly",
-         unprivileged=True),
+         file_modes=True),
     Case("kitti_synth", "full disk", "{out}/w --frames 2 --size 96x64", "{out}/w", full_disk=True),
     # kitti_to_bag: the sequence folder, its files, the bag
     Case("kitti_to_bag", "missing path", "{missing} {out}/bag", "{missing}: sequence folder not found"),
@@ -102,7 +103,7 @@ CASES: tuple[Case, ...] = (
     Case("kitti_to_bag", "existing output", "{seq} {out}/existing", "{out}/existing exists; pass --force"),
     Case("kitti_to_bag", "output under a file", "{seq} {out}/a_file/bag", "{out}/a_file"),
     Case("kitti_to_bag", "output in a read-only folder", "{seq} {out}/readonly/bag", "{out}/readonly",
-         unprivileged=True),
+         file_modes=True),
     Case("kitti_to_bag", "full disk", "{seq} {out}/bag", "{out}/bag", full_disk=True),
     # vo_offline: the sequence's files, labels, weights, the trajectory
     Case("vo_offline", "wrong column count", "{seq_labels_columns} --output {out}/t.txt --frontend orb --boxes gt",
@@ -117,7 +118,7 @@ CASES: tuple[Case, ...] = (
          "{garbage}: not a readable torch checkpoint"),
     Case("vo_offline", "output under a file", "{seq} --output {out}/a_file/t.txt --frontend orb", "{out}/a_file"),
     Case("vo_offline", "output in a read-only folder", "{seq} --output {out}/readonly/t.txt --frontend orb",
-         "{out}/readonly", unprivileged=True),
+         "{out}/readonly", file_modes=True),
     Case("vo_offline", "full disk", "{seq} --output {out}/t.txt --frontend orb", "{out}/t.txt: File too large",
          full_disk=True, keeps=TRAJECTORY),
     # hpatches_eval
@@ -152,7 +153,7 @@ CASES: tuple[Case, ...] = (
          "arbitrary unpickling"),
     Case("yolopoint_weights", "malformed file", "info {weights_not_yolopoint}",
          "{weights_not_yolopoint}: no YOLOPoint state_dict"),
-    Case("yolopoint_weights", "unreadable", "info {unreadable}", "{unreadable}: cannot be read", unprivileged=True),
+    Case("yolopoint_weights", "unreadable", "info {unreadable}", "{unreadable}: cannot be read", file_modes=True),
     Case("yolopoint_weights", "output under a file", "strip {weights} {out}/a_file/w.pth.tar", "{out}/a_file"),
     Case("yolopoint_weights", "full disk", "strip {weights} {out}/w.pth.tar", "{out}/w.pth.tar: cannot be written",
          full_disk=True),
@@ -174,7 +175,7 @@ CASES: tuple[Case, ...] = (
     Case("vo_node", "missing path", "--ros-args --params-file {missing}", "{missing}: not found"),
     Case("vo_node", "folder for a file", "--ros-args --params-file {folder}", "{folder}: is a folder"),
     Case("vo_node", "unreadable", "--ros-args --params-file {unreadable}", "{unreadable}: cannot be read",
-         unprivileged=True),
+         file_modes=True),
     Case("vo_node", "missing path", "--ros-args -p weights:={missing}", "{missing}: checkpoint not found"),
     Case("vo_node", "binary garbage", "--ros-args -p weights:={garbage}", "{garbage}: not a readable torch checkpoint"),
     Case("vo_node", "bad value", "--ros-args -p frontend:=orb -p planar:=maybe", "planar"),

@@ -8,6 +8,7 @@ import os
 import re
 import resource
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -108,7 +109,7 @@ def outcomes(request) -> dict[str, Outcome]:
     """The outcome of every selected case, run WORKERS at a time."""
     selected = [item.callspec.params["case"] for item in request.session.items
                 if getattr(item, "callspec", None) and "case" in item.callspec.params
-                and (_file_modes_apply() or not item.callspec.params["case"].unprivileged)]
+                and (_file_modes_apply() or not item.callspec.params["case"].file_modes)]
     shared = Path(tempfile.mkdtemp(prefix="bad_input_"))
     (shared / "cases").mkdir()
     corpus = build_corpus(shared / "corpus")
@@ -119,19 +120,19 @@ def outcomes(request) -> dict[str, Outcome]:
     assert _tree(shared / "corpus") == corpus_before, "a case changed the corpus"
     slowest = sorted(results.items(), key=lambda item: -item[1].seconds)[:5]
     print("slowest bad-input cases: " + "; ".join(f"{case_id} {o.seconds:.1f} s" for case_id, o in slowest))
-    subprocess.run(["chmod", "-R", "u+rwX", str(shared)], check=True)
-    subprocess.run(["rm", "-rf", str(shared)], check=True)
+    shutil.rmtree(shared)
     return results
 
 
 @pytest.mark.parametrize("case", CASES, ids=[case.id for case in CASES])
 def test_bad_input_is_refused_in_one_line_naming_the_file_and_leaves_nothing(case: Case, outcomes):
-    if case.unprivileged and not _file_modes_apply():
+    if case.file_modes and not _file_modes_apply():
         pytest.skip(ROOT_SKIP)
     outcome = outcomes[case.id]
     lines = [line for line in outcome.stderr.strip().splitlines() if not PROGRESS_LINE.match(line)]
-    assert outcome.returncode == EXIT_STATUS.get(case.command, outcome.returncode) > 0, (outcome.returncode,
-                                                                                       outcome.stderr[-3000:])
+    expected_status = EXIT_STATUS.get(case.command)
+    assert outcome.returncode > 0 and expected_status in (None, outcome.returncode), (outcome.returncode,
+                                                                                    outcome.stderr[-3000:])
     assert "Traceback" not in outcome.stderr and len(lines) == 1, outcome.stderr[-3000:]
     prog, _, message = lines[0].partition(": error: ")
     assert prog.isidentifier() and message, lines[0]
