@@ -4,6 +4,8 @@ and leaves nothing behind. Cases run a few at a time; a console script without c
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import os
 import re
 import resource
@@ -34,9 +36,11 @@ from bad_input import (
 PROGRESS_LINE = re.compile(r"^[\w ]*\[[#.]+\] \d+/\d+ ")
 WORKERS = 3  # the cases mostly wait for interpreter start-up; more would only queue on a 2-core machine
 TIMEOUT_S = 90
-# Root reads and writes whatever the file modes say, so the cases that rely on them cannot fail for root (and a
-# child run as another user cannot start: the interpreter of a venv under /root is out of its reach).
-ROOT_SKIP = "run as root, which file modes do not stop: run the tests as a normal user to cover this case"
+# Root reads and writes whatever the file modes say (capabilities CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH): for
+# the cases that rely on file modes, a root child drops both from its bounding set before it runs the command, so
+# the modes bind it as they bind a user. (Running it as another user instead fails where the venv lives in /root.)
+PR_CAPBSET_DROP, CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH = 24, 1, 2
+LIBC = ctypes.CDLL(None, use_errno=True)
 
 
 @dataclass(frozen=True)
@@ -50,9 +54,23 @@ class Outcome:
     kept: dict[str, str]  # the text of each output the case keeps by design (Case.keeps) that is there
 
 
-def _file_modes_apply() -> bool:
-    """Whether this process is refused what file modes forbid: root reads and writes regardless of them."""
-    return os.geteuid() != 0
+def _bind_to_file_modes() -> None:
+    """In a root child before exec: give up the capabilities that let root ignore file modes."""
+    for capability in (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH):
+        if LIBC.prctl(PR_CAPBSET_DROP, capability, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP) refused")
+
+
+@functools.cache
+def _file_modes_skip() -> str:
+    """Why the file-mode cases cannot run here ('' when they can)."""
+    if os.geteuid() != 0:
+        return ""
+    try:
+        subprocess.run(["true"], preexec_fn=_bind_to_file_modes, check=True)
+    except (subprocess.SubprocessError, OSError) as exc:
+        return f"run as root without CAP_SETPCAP, so file modes cannot be made to bind the command ({exc})"
+    return ""
 
 
 def _tree(folder: Path) -> dict[str, tuple[str, int]]:
@@ -87,15 +105,18 @@ def _run(case: Case, corpus: dict[str, str], shared: Path, index: int) -> Outcom
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
            "ROS_LOG_DIR": str(shared / "ros_log")}
 
-    def limit_file_size() -> None:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (FULL_DISK_BYTES, FULL_DISK_BYTES))
+    def child_setup() -> None:
+        if case.full_disk:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (FULL_DISK_BYTES, FULL_DISK_BYTES))
+        if case.file_modes and os.geteuid() == 0:
+            _bind_to_file_modes()
 
     before = _tree(out)
     started = time.monotonic()
     try:
         result = subprocess.run([*_command(case), *shlex.split(case.args.format(**values))], env=env, text=True,
                                 capture_output=True, timeout=TIMEOUT_S, stdin=subprocess.DEVNULL,
-                                preexec_fn=limit_file_size if case.full_disk else None)
+                                preexec_fn=child_setup if case.full_disk or case.file_modes else None)
         returncode, stderr = result.returncode, result.stderr
     except subprocess.TimeoutExpired as exc:
         returncode, stderr = -1, f"timed out after {TIMEOUT_S} s: {exc.stderr}"
@@ -109,7 +130,7 @@ def outcomes(request) -> dict[str, Outcome]:
     """The outcome of every selected case, run WORKERS at a time."""
     selected = [item.callspec.params["case"] for item in request.session.items
                 if getattr(item, "callspec", None) and "case" in item.callspec.params
-                and (_file_modes_apply() or not item.callspec.params["case"].file_modes)]
+                and not (item.callspec.params["case"].file_modes and _file_modes_skip())]
     shared = Path(tempfile.mkdtemp(prefix="bad_input_"))
     (shared / "cases").mkdir()
     corpus = build_corpus(shared / "corpus")
@@ -126,8 +147,8 @@ def outcomes(request) -> dict[str, Outcome]:
 
 @pytest.mark.parametrize("case", CASES, ids=[case.id for case in CASES])
 def test_bad_input_is_refused_in_one_line_naming_the_file_and_leaves_nothing(case: Case, outcomes):
-    if case.file_modes and not _file_modes_apply():
-        pytest.skip(ROOT_SKIP)
+    if case.file_modes and (reason := _file_modes_skip()):
+        pytest.skip(reason)
     outcome = outcomes[case.id]
     lines = [line for line in outcome.stderr.strip().splitlines() if not PROGRESS_LINE.match(line)]
     expected_status = EXIT_STATUS.get(case.command)
