@@ -8,6 +8,7 @@ adaptation) and `joint` (keypoints, descriptors and objects on image pairs).
       --stereo 0.25 --temporal 0.25
   yolopoint_train joint runs/kitti --kitti data/sequences/00 --points runs/points --init YOLOPointN.pth.tar \\
       --freeze-backbone 20 --lr 1e-4
+  torchrun --nproc-per-node 4 $(which yolopoint_train) joint runs/joint ... --batch 64   (DDP: 4 processes)
 """
 
 from __future__ import annotations
@@ -22,9 +23,9 @@ import torch
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import CheckpointError, ConfigError, YolopointError
 from yolopoint_ros.model import VARIANTS, YOLOPoint, build_model, load_checkpoint
-from yolopoint_ros.model.device import resolve_device
 from yolopoint_ros.model.optimize import fuse_batchnorm
 from yolopoint_ros.train.datasets import FolderSource, KittiSource, PairDataset
+from yolopoint_ros.train.distributed import Processes, from_environment, process_device, stop
 from yolopoint_ros.train.export import ExportConfig, export_folder
 from yolopoint_ros.train.losses import DescriptorLossConfig
 from yolopoint_ros.train.shapes import ShapesDataset
@@ -58,6 +59,17 @@ def _common(parser: argparse.ArgumentParser, lr_help: str) -> None:
     parser.add_argument("--log-every", type=int, default=10, help="steps between progress lines off a terminal")
     parser.add_argument("--resume", action="store_true",
                         help="continue from OUT/last.pth.tar (with a lower --lr: a learning-rate step)")
+    _distributed(parser)
+
+
+def _distributed(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("several processes (torchrun), accumulation, mixed precision")
+    group.add_argument("--micro-batch", type=int,
+                       help="images per forward pass of one process (default --batch / processes); --batch stays "
+                            "the global batch, reached by accumulating --batch / (processes x micro-batch) passes")
+    group.add_argument("--sync-bn", action="store_true",
+                       help="BatchNorm statistics over every process's micro-batch (SyncBatchNorm; CUDA only)")
+    group.add_argument("--amp", action="store_true", help="float16 mixed precision with a gradient scaler (CUDA)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -126,19 +138,19 @@ def init_model(path: Path, names: list[str]) -> YOLOPoint:
 def _train_config(args: argparse.Namespace, lr: float, freeze_steps: int = 0) -> TrainConfig:
     return TrainConfig(out_dir=args.out, steps=args.steps, batch=args.batch, lr=lr, seed=args.seed,
                        device=args.device, checkpoint_every=args.checkpoint_every, workers=args.workers,
-                       freeze_steps=freeze_steps, log_every=args.log_every,
-                       args={k: str(v) for k, v in vars(args).items()})
+                       freeze_steps=freeze_steps, log_every=args.log_every, micro_batch=args.micro_batch,
+                       sync_bn=args.sync_bn, amp=args.amp, args={k: str(v) for k, v in vars(args).items()})
 
 
-def run_shapes(args: argparse.Namespace) -> Trainer:
+def run_shapes(args: argparse.Namespace, processes: Processes) -> Trainer:
     names = list(KITTI_CLASSES)
     dataset = ShapesDataset(*args.img_size, seed=args.seed)
     task = ShapesTask()
     return Trainer(build_model(args.variant, len(names)), names, task, task.loss_names, dataset,
-                   _train_config(args, args.lr or 1e-3))
+                   _train_config(args, args.lr or 1e-3), processes)
 
 
-def run_joint(args: argparse.Namespace) -> Trainer:
+def run_joint(args: argparse.Namespace, processes: Processes) -> Trainer:
     names = [n.strip() for n in args.names.split(",")] if args.names else list(KITTI_CLASSES)
     if args.kitti is not None:
         if args.names and names != list(KITTI_CLASSES):
@@ -160,11 +172,11 @@ def run_joint(args: argparse.Namespace) -> Trainer:
     steps_per_epoch = math.ceil(len(source) / args.batch)
     lr = args.lr or (1e-4 if args.init else 1e-3)
     return Trainer(model, names, task, task.loss_names, dataset,
-                   _train_config(args, lr, args.freeze_backbone * steps_per_epoch))
+                   _train_config(args, lr, args.freeze_backbone * steps_per_epoch), processes)
 
 
-def run_export(args: argparse.Namespace) -> int:
-    device = resolve_device(args.device)
+def run_export(args: argparse.Namespace, processes: Processes) -> int:
+    device = process_device(args.device, processes)
     model, _ = load_checkpoint(args.checkpoint, device)
     model = fuse_batchnorm(model)  # inference only: the same outputs, faster
     config = ExportConfig(num_homographies=args.num_homographies, detection_threshold=args.threshold,
@@ -173,26 +185,39 @@ def run_export(args: argparse.Namespace) -> int:
     def report(i: int, n: int, path: Path, keypoints: int) -> None:
         print(f"[{i + 1}/{n}] {path.name}: {keypoints} keypoints", file=sys.stderr)
 
-    return export_folder(model, args.images, args.out, config, seed=args.seed, device=device, on_image=report)
+    return export_folder(model, args.images, args.out, config, seed=args.seed, device=device, on_image=report,
+                         processes=processes)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     torch.manual_seed(args.seed)  # before the model is built: the initial weights follow --seed
+    where = "yolopoint_train:"
     try:
+        processes = from_environment()
+        if processes.distributed:
+            where = f"yolopoint_train: rank {processes.rank}/{processes.world_size}:"
         if args.command == "export":
-            count = run_export(args)
-            print(f"yolopoint_train: pseudo ground truth of {count} images in {args.out}")
+            count = run_export(args, processes)
+            if processes.is_main:
+                print(f"yolopoint_train: pseudo ground truth of {count} images in {args.out}")
             return 0
-        trainer = run_shapes(args) if args.command == "shapes" else run_joint(args)
+        trainer = run_shapes(args, processes) if args.command == "shapes" else run_joint(args, processes)
         if args.resume:
             trainer.resume()
         last = trainer.run()
-        print(f"yolopoint_train: step {trainer.step}, loss {last.get('total', float('nan')):.4f}; "
-              f"checkpoints in {args.out}")
+        stop()
+        if processes.is_main:
+            print(f"yolopoint_train: step {trainer.step}, loss {last.get('total', float('nan')):.4f}; "
+                  f"checkpoints in {args.out}")
     except YolopointError as exc:
-        print(f"yolopoint_train: {exc}", file=sys.stderr)
+        print(f"{where} {exc}", file=sys.stderr)
         return 2
+    except torch.distributed.DistError as exc:
+        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"{where} another process of the run is gone ({first_line}); torchrun's report names the rank that "
+              "failed. Resume from the last checkpoint with --resume", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -19,6 +19,7 @@ from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.features.postprocess import extract_keypoints, keypoint_heatmap
 from yolopoint_ros.model import YOLOPoint
 from yolopoint_ros.train.datasets import image_to_tensor, list_images, read_image
+from yolopoint_ros.train.distributed import SINGLE_PROCESS, Processes
 from yolopoint_ros.train.homographies import HomographyConfig, sample_homography, valid_mask, warp_image
 
 STRIDE = 32
@@ -87,17 +88,21 @@ def homographic_adaptation(model: YOLOPoint, image: np.ndarray, config: ExportCo
 
 def export_folder(model: YOLOPoint, images_dir: str | os.PathLike, out_dir: str | os.PathLike, config: ExportConfig,
                   seed: int = 0, device: str | torch.device = "cpu",
-                  on_image: Callable[[int, int, Path, int], None] | None = None) -> int:
+                  on_image: Callable[[int, int, Path, int], None] | None = None,
+                  processes: Processes = SINGLE_PROCESS) -> int:
     """Write `<stem>.npz` (points, scores) for every image of a folder; returns the number of images.
 
     Image i uses the generator seeded by (seed, i), so an interrupted export can be rerun for the rest
-    (images whose .npz exists are skipped). `on_image(i, n, path, keypoints)` reports progress.
+    (images whose .npz exists are skipped), and under torchrun process r takes images r, r + N, r + 2N, ...
+    of the N processes with the same result. `on_image(i, n, path, keypoints)` reports progress.
     """
     images = list_images(images_dir)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     model.to(device)
     for i, path in enumerate(images):
+        if i % processes.world_size != processes.rank:
+            continue
         target = out / f"{path.stem}.npz"
         if target.exists():
             continue

@@ -26,20 +26,27 @@ def cell_labels(keypoint_map: torch.Tensor) -> torch.Tensor:
     return with_dustbin.argmax(dim=1)
 
 
-def detector_loss(semi: torch.Tensor, keypoint_map: torch.Tensor,
-                  valid_mask: torch.Tensor | None = None) -> torch.Tensor:
+def valid_cells(valid_mask: torch.Tensor) -> torch.Tensor:
+    """B×H×W {0,1} pixel mask -> B×H/8×W/8: 1 where all 64 pixels of the cell are valid."""
+    return -F.max_pool2d(-valid_mask[:, None].float(), CELL).squeeze(1)
+
+
+def detector_loss(semi: torch.Tensor, keypoint_map: torch.Tensor, valid_mask: torch.Tensor | None = None,
+                  num_valid_cells: torch.Tensor | None = None) -> torch.Tensor:
     """SuperPoint's detector loss: mean 65-way cross-entropy of the B×65×h×w logits against each cell's label.
 
     Cells with a pixel where `valid_mask` is 0 (outside a warped image) do not count. The paper writes L_det as
     a BCE over the H×W heatmap; a mean BCE is dominated by the ~0.01 % positive pixels and trains a detector
     that predicts nothing (measured on synthetic shapes: heatmap 5e-4 at the corners after 700 steps), while the
-    per-cell cross-entropy weighs every cell alike.
+    per-cell cross-entropy weighs every cell alike. `num_valid_cells`: the count the sum is divided by (default
+    this batch's valid cells); a step split over processes or micro-batches passes the count of the whole step.
     """
     ce = F.cross_entropy(semi.float(), cell_labels(keypoint_map), reduction="none")  # B×h×w
     if valid_mask is None:
         return ce.mean()
-    cell_valid = -F.max_pool2d(-valid_mask[:, None].float(), CELL).squeeze(1)  # 1 where all 64 pixels are valid
-    return (ce * cell_valid).sum() / cell_valid.sum().clamp(min=1.0)
+    cell_valid = valid_cells(valid_mask)
+    count = cell_valid.sum() if num_valid_cells is None else num_valid_cells
+    return (ce * cell_valid).sum() / count.clamp(min=1.0)
 
 
 # ------------------------------------------------------------------------------------------- descriptor

@@ -6,6 +6,7 @@ A run lives in one folder: `last.pth.tar`, `best.pth.tar`, `checkpoints/step_NNN
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
 import time
@@ -18,15 +19,25 @@ import torch
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.errors import CheckpointError, ConfigError
 from yolopoint_ros.model import YOLOPoint, save_checkpoint
-from yolopoint_ros.model.device import resolve_device
 from yolopoint_ros.progress import ProgressBar
 from yolopoint_ros.train.datasets import collate
+from yolopoint_ros.train.distributed import (
+    SINGLE_PROCESS,
+    Processes,
+    all_sum,
+    from_main,
+    gather,
+    process_device,
+    rank_seed,
+    start,
+)
 from yolopoint_ros.train.losses import (
     DEFAULT_DESCRIPTOR_LOSS,
     DescriptorLossConfig,
     descriptor_loss,
     detector_loss,
     object_loss,
+    valid_cells,
 )
 
 # Modules trained by `joint` while the rest is frozen (new-class fine-tuning): the object head only.
@@ -36,14 +47,41 @@ HEAD_MODULES = ("Detect",)
 # ------------------------------------------------------------------------------------------------ tasks
 
 
+@dataclass(frozen=True)
+class StepShare:
+    """What one micro-batch is of its optimisation step, so that the step's loss does not depend on how the
+    global batch was split over processes and micro-batches.
+
+    The detector losses are means over the valid 8×8 cells of the whole step: `num_valid_cells` holds that count per
+    valid-mask name, summed over every micro-batch of every process. The other losses (descriptor hinge, YOLO
+    box/obj/cls: their counts come from sampling and anchor assignment inside the loss) are means of the
+    micro-batches' means: they are divided by `micro_batches`, the micro-batches of the step over all processes.
+    With one process and no accumulation this is exactly the plain loss of the batch.
+    """
+
+    micro_batches: int = 1
+    num_valid_cells: dict[str, torch.Tensor] = field(default_factory=dict)
+
+
+WHOLE_BATCH = StepShare()
+
+
+def network_of(model: torch.nn.Module) -> YOLOPoint:
+    """The YOLOPoint inside a DistributedDataParallel wrapper (which holds it as .module), or the model itself."""
+    return getattr(model, "module", model)
+
+
 class ShapesTask:
     """MagicPoint: the detector loss only (keypoint head and shared backbone learn)."""
 
     loss_names = ("det",)
+    valid_masks = ("valid_mask",)
 
-    def __call__(self, model: YOLOPoint, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def __call__(self, model: torch.nn.Module, batch: dict[str, torch.Tensor],
+                 share: StepShare = WHOLE_BATCH) -> dict[str, torch.Tensor]:
         out = model(batch["image"])
-        det = detector_loss(out["semi"], batch["keypoint_map"], batch["valid_mask"])
+        det = detector_loss(out["semi"], batch["keypoint_map"], batch["valid_mask"],
+                            share.num_valid_cells.get("valid_mask"))
         return {"total": det, "det": det}
 
 
@@ -56,24 +94,29 @@ class JointTask:
     descriptor: DescriptorLossConfig = DEFAULT_DESCRIPTOR_LOSS
     loss_names: tuple[str, ...] = field(default=("det", "det_warp", "desc_corr", "desc_ncorr", "box", "obj", "cls"),
                                         init=False)
+    valid_masks: tuple[str, ...] = field(default=("valid_mask", "warped_valid_mask"), init=False)
 
-    def __call__(self, model: YOLOPoint, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def __call__(self, model: torch.nn.Module, batch: dict[str, torch.Tensor],
+                 share: StepShare = WHOLE_BATCH) -> dict[str, torch.Tensor]:
         images = batch["image"]
         out = model(torch.cat((images, batch["warped"])))
         semi, semi_warped = out["semi"].chunk(2)
         desc, desc_warped = out["desc"].chunk(2)
-        det = detector_loss(semi, batch["keypoint_map"], batch["valid_mask"])
-        det_warp = detector_loss(semi_warped, batch["warped_keypoint_map"], batch["warped_valid_mask"])
+        det = detector_loss(semi, batch["keypoint_map"], batch["valid_mask"], share.num_valid_cells.get("valid_mask"))
+        det_warp = detector_loss(semi_warped, batch["warped_keypoint_map"], batch["warped_valid_mask"],
+                                 share.num_valid_cells.get("warped_valid_mask"))
         corr, ncorr = descriptor_loss(desc, desc_warped, batch["correspondence"], batch["correspondence_valid"],
                                       self.descriptor)
-        detect = model.model.Detect
+        detect = network_of(model).model.Detect
         obj, parts = object_loss([m[:len(images)] for m in out["objects"]], batch["targets"], detect.anchors,
                                  detect.stride, tuple(images.shape[2:]))
+        corr, ncorr, obj = (v / share.micro_batches for v in (corr, ncorr, obj))
+        parts = {k: v / share.micro_batches for k, v in parts.items()}
         total = det + det_warp + self.desc_weight * (corr + ncorr) + self.obj_weight * obj
         return {"total": total, "det": det, "det_warp": det_warp, "desc_corr": corr, "desc_ncorr": ncorr, **parts}
 
 
-Task = Callable[[YOLOPoint, dict[str, torch.Tensor]], dict[str, torch.Tensor]]
+Task = Callable[[torch.nn.Module, dict[str, torch.Tensor], StepShare], dict[str, torch.Tensor]]
 
 
 # ---------------------------------------------------------------------------------------------- trainer
@@ -81,7 +124,10 @@ Task = Callable[[YOLOPoint, dict[str, torch.Tensor]], dict[str, torch.Tensor]]
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One run. freeze_steps: steps at the start during which only HEAD_MODULES learn (0 = none)."""
+    """One run. batch: images per optimisation step over all processes; micro_batch: images per forward pass of
+    one process (None = batch / processes); freeze_steps: steps at the start during which only HEAD_MODULES
+    learn (0 = none); sync_bn: BatchNorm statistics over every process's micro-batch (CUDA only); amp: float16
+    autocast with a gradient scaler (CUDA only)."""
 
     out_dir: Path
     steps: int
@@ -93,54 +139,136 @@ class TrainConfig:
     workers: int = 0
     freeze_steps: int = 0
     log_every: int = 10
+    micro_batch: int | None = None
+    sync_bn: bool = False
+    amp: bool = False
     args: dict = field(default_factory=dict)  # the command line, stored in every checkpoint
 
 
+class StepSampler(torch.utils.data.Sampler):
+    """The global draw positions one process takes, micro-batch after micro-batch, for steps first..last-1.
+
+    Step s draws positions s·batch .. (s+1)·batch − 1 whatever the number of processes; process r takes the r-th
+    equal slice of them, cut into micro-batches. So the step sees the same items as a single process would.
+    """
+
+    def __init__(self, first_step: int, last_step: int, batch: int, processes: Processes):
+        self.first, self.last, self.batch, self.processes = first_step, last_step, batch, processes
+        self.share = batch // processes.world_size
+
+    def __len__(self) -> int:
+        return (self.last - self.first) * self.share
+
+    def __iter__(self):
+        for step in range(self.first, self.last):
+            start = step * self.batch + self.processes.rank * self.share
+            yield from range(start, start + self.share)
+
+
 class Trainer:
-    """Runs `task` on batches of `dataset` (items by global position) and keeps the run folder up to date."""
+    """Runs `task` on batches of `dataset` (items by global position) and keeps the run folder up to date.
+
+    Under torchrun each process trains a DistributedDataParallel copy on its slice of every step (StepSampler),
+    accumulating `batch / (processes · micro_batch)` micro-batches per step; rank 0 alone writes the run folder.
+    """
 
     def __init__(self, model: YOLOPoint, names: Sequence[str], task: Task, loss_names: Sequence[str],
-                 dataset: torch.utils.data.Dataset, config: TrainConfig):
+                 dataset: torch.utils.data.Dataset, config: TrainConfig, processes: Processes = SINGLE_PROCESS):
         if config.steps < 1 or config.batch < 1 or config.checkpoint_every < 1:
             raise ConfigError("--steps, --batch and --checkpoint-every must be positive integers")
-        self.device = resolve_device(config.device)
+        self.processes = processes
+        self.accumulation = self._accumulation(config, processes)
+        self.device = process_device(config.device, processes)
+        if (config.amp or config.sync_bn) and self.device.type != "cuda":
+            raise ConfigError(f"--amp and --sync-bn need CUDA, but the device is {self.device}: leave them out on CPU")
         self.model = model.to(self.device)
         self.names, self.task, self.dataset, self.config = list(names), task, dataset, config
         self.columns = ["step", "total", *loss_names, "lr", "seconds"]
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=config.amp)
         self.step = 0
         self.elapsed_s = 0.0
         self.best_loss = float("inf")
         self.history: list[dict[str, float]] = []
-        torch.manual_seed(config.seed)
+        torch.manual_seed(rank_seed(config.seed, processes.rank))
         self.out = Path(config.out_dir)
+        self.forward_model: torch.nn.Module = self.model
+        if processes.distributed:
+            start(processes, self.device)
+            if config.sync_bn:
+                self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
+            # Unused parameters: `shapes` leaves the descriptor and object heads out, a frozen backbone gets no
+            # gradient. DDP starts from rank 0's weights and keeps rank 0's BatchNorm buffers.
+            self.forward_model = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=True)
+
+    @staticmethod
+    def _accumulation(config: TrainConfig, processes: Processes) -> int:
+        ranks = processes.world_size
+        if config.batch % ranks:
+            raise ConfigError(f"--batch {config.batch} is the global batch: it must be a multiple of the "
+                              f"{ranks} processes")
+        micro = config.micro_batch or config.batch // ranks
+        if micro < 1 or (config.batch // ranks) % micro:
+            raise ConfigError(f"--micro-batch {micro} must divide the {config.batch // ranks} images of each of the "
+                              f"{ranks} processes per step")
+        return config.batch // ranks // micro
 
     # ------------------------------------------------------------------------------------ resume
 
     def resume(self, path: str | os.PathLike | None = None) -> None:
-        """Continue from a checkpoint this trainer wrote (default: the run folder's last.pth.tar).
+        """Continue from a checkpoint this trainer wrote (default: the run folder's last.pth.tar) on every process.
 
-        The learning rate is this trainer's config.lr, not the checkpoint's: resuming with a lower --lr is
-        how a run steps its learning rate down.
+        Rank 0 reads the file and hands it to the others, so the run folder need not be shared between machines.
+        The learning rate is this trainer's config.lr, not the checkpoint's: resuming with a lower --lr is how a run
+        steps its learning rate down.
         """
         path = Path(path) if path is not None else self.out / "last.pth.tar"
-        if not path.is_file():
-            raise CheckpointError(f"{path}: nothing to resume; start without --resume or pass the right output folder")
+        payload: object = None
+        if self.processes.is_main:
+            try:
+                payload = torch.load(path, map_location="cpu", weights_only=True) if path.is_file() else \
+                    f"{path}: nothing to resume; start without --resume or pass the right output folder"
+            except (RuntimeError, EOFError, ValueError, OSError) as exc:
+                payload = f"{path}: cannot be read ({exc!r}); resume from an earlier checkpoint of the run"
+        payload = from_main(payload)
+        if isinstance(payload, str):
+            raise CheckpointError(payload)
         try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-            self.model.load_state_dict(payload["model_state_dict"])
+            network_of(self.model).load_state_dict(payload["model_state_dict"])
             self.optimizer.load_state_dict(payload["optimizer_state_dict"])
             for group in self.optimizer.param_groups:
                 group["lr"] = self.config.lr
             self.step = int(payload["global_step"])
-            torch.set_rng_state(payload["torch_rng_state"])
+            self._restore_rng(payload)
+            if "grad_scaler_state" in payload:
+                self.scaler.load_state_dict(payload["grad_scaler_state"])
         except (RuntimeError, KeyError, ValueError, TypeError, EOFError) as exc:
             raise CheckpointError(
                 f"{path}: cannot resume from it ({exc!r}); it must be a checkpoint written by a run of the same "
                 "sub-command, variant and class list (to start from official weights use --init)") from exc
         self.elapsed_s = float(payload.get("elapsed_s", 0.0))
         self.best_loss = float(payload.get("best_loss", float("inf")))
-        self.history = [row for row in self._read_log() if row["step"] <= self.step]
+        self.history = [row for row in self._read_log() if row["step"] <= self.step] if self.processes.is_main else []
+
+    def _rng_state(self) -> dict[str, torch.Tensor]:
+        state = {"cpu": torch.get_rng_state()}
+        if self.device.type == "cuda":
+            state["cuda"] = torch.cuda.get_rng_state(self.device)
+        return state
+
+    def _restore_rng(self, payload: dict) -> None:
+        """Every process's generator as it was; a run resumed on more processes than it was saved from reseeds the
+        ranks that have no saved state from (seed + step, rank)."""
+        states = payload.get("rank_rng_states") or [{"cpu": payload["torch_rng_state"]}]
+        rank = self.processes.rank
+        if rank < len(states):
+            torch.set_rng_state(states[rank]["cpu"])
+            if "cuda" in states[rank] and self.device.type == "cuda":
+                torch.cuda.set_rng_state(states[rank]["cuda"], self.device)
+        else:
+            torch.manual_seed(rank_seed(self.config.seed + self.step, rank))
 
     def _read_log(self) -> list[dict[str, float]]:
         log = self.out / "log.csv"
@@ -152,7 +280,7 @@ class Trainer:
     # -------------------------------------------------------------------------------------- loop
 
     def _set_frozen(self, frozen: bool) -> None:
-        for name, module in self.model.model.named_children():
+        for name, module in network_of(self.model).model.named_children():
             if name in HEAD_MODULES:
                 continue
             module.requires_grad_(not frozen)
@@ -160,34 +288,36 @@ class Trainer:
                 module.eval()  # frozen BatchNorm keeps its statistics too
 
     def run(self) -> dict[str, float]:
-        """Train up to config.steps; returns the last step's losses."""
+        """Train up to config.steps; returns the last step's losses (over every process)."""
         cfg = self.config
-        self.out.mkdir(parents=True, exist_ok=True)
-        self._write_log()  # drops rows past a resumed checkpoint
+        main = self.processes.is_main
+        if main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._write_log()  # drops rows past a resumed checkpoint
         loader = torch.utils.data.DataLoader(
-            self.dataset, batch_size=cfg.batch, sampler=range(self.step * cfg.batch, cfg.steps * cfg.batch),
-            num_workers=cfg.workers, collate_fn=collate, drop_last=True)
-        progress = ProgressBar(cfg.steps, "train", "steps", every=cfg.log_every)
+            self.dataset, batch_size=cfg.batch // self.processes.world_size // self.accumulation,
+            sampler=StepSampler(self.step, cfg.steps, cfg.batch, self.processes), num_workers=cfg.workers,
+            collate_fn=collate, drop_last=True)
+        progress = ProgressBar(cfg.steps, "train", "steps", every=cfg.log_every, enabled=main)
         started = time.perf_counter() - self.elapsed_s
         window: list[float] = []
         last: dict[str, float] = {}
-        with (self.out / "log.csv").open("a", newline="") as log_file:
-            writer = csv.DictWriter(log_file, fieldnames=self.columns)
-            for batch in loader:
+        micro_batches = iter(loader)
+        with contextlib.ExitStack() as stack:
+            writer = None
+            if main:
+                log_file = stack.enter_context((self.out / "log.csv").open("a", newline=""))
+                writer = csv.DictWriter(log_file, fieldnames=self.columns)
+            while self.step < cfg.steps:
                 frozen = self.step < cfg.freeze_steps
-                self.model.train()
-                self._set_frozen(frozen)
-                batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
-                losses = self.task(self.model, batch)
-                self.optimizer.zero_grad(set_to_none=True)
-                losses["total"].backward()
-                self.optimizer.step()
+                losses = self._train_step([next(micro_batches) for _ in range(self.accumulation)], frozen)
                 self.step += 1
                 self.elapsed_s = time.perf_counter() - started
-                last = {"step": self.step, **{k: float(v.detach()) for k, v in losses.items()},
-                        "lr": self.optimizer.param_groups[0]["lr"], "seconds": round(self.elapsed_s, 3)}
-                writer.writerow({k: last.get(k, 0.0) for k in self.columns})
-                log_file.flush()
+                last = {"step": self.step, **losses, "lr": self.optimizer.param_groups[0]["lr"],
+                        "seconds": round(self.elapsed_s, 3)}
+                if writer is not None:
+                    writer.writerow({k: last.get(k, 0.0) for k in self.columns})
+                    log_file.flush()
                 self.history.append(last)
                 window.append(last["total"])
                 progress.update(self.step, f"loss {last['total']:.4f} {self.elapsed_s / max(self.step, 1):.2f} s/it"
@@ -197,18 +327,58 @@ class Trainer:
                     window = []
         return last
 
+    def _train_step(self, batches: list[dict[str, torch.Tensor]], frozen: bool) -> dict[str, float]:
+        """One optimisation step over this process's micro-batches; the losses summed over every process."""
+        self.model.train()
+        self._set_frozen(frozen)
+        batches = [{k: v.to(self.device, non_blocking=True) for k, v in batch.items()} for batch in batches]
+        share = self._share(batches)
+        self.optimizer.zero_grad(set_to_none=True)
+        sums: dict[str, torch.Tensor] = {}
+        for i, batch in enumerate(batches):
+            # Gradients are all-reduced once per step, after the last micro-batch.
+            sync = i == len(batches) - 1 or not self.processes.distributed
+            with (contextlib.nullcontext() if sync else self.forward_model.no_sync()), \
+                    torch.autocast(self.device.type, enabled=self.config.amp):
+                losses = self.task(self.forward_model, batch, share)
+            # DDP averages the gradients over the processes; the step's loss is their sum.
+            self.scaler.scale(losses["total"] * self.processes.world_size).backward()
+            for k, v in losses.items():
+                sums[k] = sums[k] + v.detach() if k in sums else v.detach()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        names = list(sums)
+        totals = all_sum(torch.stack([sums[k].float() for k in names]))
+        return {k: float(v) for k, v in zip(names, totals.tolist(), strict=True)}
+
+    def _share(self, batches: list[dict[str, torch.Tensor]]) -> StepShare:
+        """The valid-cell counts of the whole step (every micro-batch of every process)."""
+        masks = self.task.valid_masks
+        counts = all_sum(torch.stack([sum(valid_cells(batch[m]).sum() for batch in batches) for m in masks]))
+        return StepShare(self.accumulation * self.processes.world_size, dict(zip(masks, counts, strict=True)))
+
     def _checkpoint(self, mean_loss: float, periodic: bool) -> None:
-        """last + (every K steps) step_N + best, where best = the lowest mean training loss since the last one."""
+        """last + (every K steps) step_N + best, where best = the lowest mean training loss since the last one.
+
+        Every process takes part (their generators' states are gathered); rank 0 alone writes.
+        """
         improved = mean_loss < self.best_loss
         self.best_loss = min(self.best_loss, mean_loss)
+        rank_states = gather(self._rng_state())
+        if not self.processes.is_main:
+            return
         state = {"epoch": self._epoch(), "global_step": self.step, "optimizer_state_dict": self.optimizer.state_dict(),
                  "fitness": -mean_loss, "best_loss": self.best_loss, "elapsed_s": self.elapsed_s,
-                 "torch_rng_state": torch.get_rng_state(), "train_args": dict(self.config.args)}
-        save_checkpoint(self.out / "last.pth.tar", self.model, self.names, **state)
+                 "torch_rng_state": torch.get_rng_state(), "rank_rng_states": rank_states,
+                 "train_args": dict(self.config.args)}
+        if self.config.amp:
+            state["grad_scaler_state"] = self.scaler.state_dict()
+        network = network_of(self.model)
+        save_checkpoint(self.out / "last.pth.tar", network, self.names, **state)
         if periodic:
-            save_checkpoint(self.out / "checkpoints" / f"step_{self.step:07d}.pth.tar", self.model, self.names, **state)
+            save_checkpoint(self.out / "checkpoints" / f"step_{self.step:07d}.pth.tar", network, self.names, **state)
         if improved:
-            save_checkpoint(self.out / "best.pth.tar", self.model, self.names, **state)
+            save_checkpoint(self.out / "best.pth.tar", network, self.names, **state)
         plot_losses(self.history, self.columns[1:-2], self.out / "loss_curves.png")
 
     def _epoch(self) -> int:
