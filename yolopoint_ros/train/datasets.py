@@ -16,7 +16,9 @@ import numpy as np
 import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.data.coco import read_instances
 from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.data.kitti_object import object_split_folders, read_object_labels
 from yolopoint_ros.errors import DatasetError
 from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.train.correspondence import (
@@ -96,7 +98,8 @@ def list_images(folder: str | os.PathLike) -> list[Path]:
 
 @dataclass(frozen=True)
 class Sample:
-    """One labelled training image: BGR uint8, keypoints K×2 (u, v), boxes M×5 (class_id, x0, y0, x1, y1) px."""
+    """One labelled training image: BGR uint8, keypoints K×2 (u, v), boxes M×5 (class_id, x0, y0, x1, y1) px;
+    class_id IGNORED_REGION marks a region the detector is neither rewarded nor penalised for (KITTI DontCare)."""
 
     image: np.ndarray
     points_px: np.ndarray
@@ -134,27 +137,81 @@ def read_yolo_labels(path: Path, width: int, height: int, num_classes: int) -> n
     return np.array(rows, np.float32).reshape(-1, 5)
 
 
-class FolderSource:
-    """Images of a folder, keypoints from `points_dir/<stem>.npz`, optional YOLO labels `labels_dir/<stem>.txt`."""
+class LabelledImages:
+    """Images with the keypoints `export` wrote for them (`points_dir/<stem>.npz`) and boxes (`boxes`)."""
 
-    def __init__(self, images_dir: str | os.PathLike, points_dir: str | os.PathLike,
-                 labels_dir: str | os.PathLike | None = None, num_classes: int = len(KITTI_CLASSES)):
-        self.images = list_images(images_dir)
+    def __init__(self, images: Sequence[Path], points_dir: str | os.PathLike):
+        self.images = list(images)
         self.points_dir = Path(points_dir)
-        self.labels_dir = Path(labels_dir) if labels_dir is not None else None
-        self.num_classes = num_classes
 
     def __len__(self) -> int:
         return len(self.images)
 
+    def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
+        """M×5 (class_id, x0, y0, x1, y1) pixel boxes of image i (class_id IGNORED_REGION: an ignored region)."""
+        return np.zeros((0, 5), np.float32)
+
     def __getitem__(self, i: int) -> Sample:
         path = self.images[i]
         image = read_image(path)
-        boxes = np.zeros((0, 5), np.float32)
-        if self.labels_dir is not None:
-            boxes = read_yolo_labels(self.labels_dir / f"{path.stem}.txt", image.shape[1], image.shape[0],
-                                     self.num_classes)
-        return Sample(image, read_points(self.points_dir / f"{path.stem}.npz"), boxes)
+        return Sample(image, read_points(self.points_dir / f"{path.stem}.npz"), self.boxes(i, image))
+
+
+class FolderSource(LabelledImages):
+    """Images of a folder, keypoints from `points_dir/<stem>.npz`, optional YOLO labels `labels_dir/<stem>.txt`."""
+
+    def __init__(self, images_dir: str | os.PathLike, points_dir: str | os.PathLike,
+                 labels_dir: str | os.PathLike | None = None, num_classes: int = len(KITTI_CLASSES)):
+        super().__init__(list_images(images_dir), points_dir)
+        self.labels_dir = Path(labels_dir) if labels_dir is not None else None
+        self.num_classes = num_classes
+
+    def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
+        if self.labels_dir is None:
+            return super().boxes(i, image)
+        return read_yolo_labels(self.labels_dir / f"{self.images[i].stem}.txt", image.shape[1], image.shape[0],
+                                self.num_classes)
+
+
+class CocoSource(LabelledImages):
+    """A COCO 2017 split: `<root>/<split>/` images, `<root>/annotations/instances_<split>.json` boxes and class
+    list (crowd regions ignored), keypoints exported into `points_dir`."""
+
+    def __init__(self, root: str | os.PathLike, split: str, points_dir: str | os.PathLike):
+        root = Path(root)
+        self.instances = read_instances(root / "annotations" / f"instances_{split}.json")
+        images_dir = root / split
+        super().__init__([images_dir / entry.file_name for entry in self.instances.images], points_dir)
+        missing = [path for path in self.images if not path.is_file()]
+        if missing:
+            raise DatasetError(f"{missing[0]}: image of the annotation file not found ({len(missing)} of "
+                               f"{len(self.images)} missing); unpack {split}.zip into {images_dir}")
+        if not self.images:
+            raise DatasetError(f"{root / 'annotations' / f'instances_{split}.json'}: no images listed")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.instances.names
+
+    def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
+        entry = self.instances.images[i]
+        if image.shape[:2] != (entry.height, entry.width):
+            raise DatasetError(f"{self.images[i]}: {image.shape[1]}×{image.shape[0]} px, but the annotation file "
+                               f"says {entry.width}×{entry.height}; the image does not belong to these annotations")
+        return entry.boxes
+
+
+class KittiObjectSource(LabelledImages):
+    """The KITTI object detection benchmark's `training` folder: `image_2/NNNNNN.png` and `label_2/NNNNNN.txt`
+    (KITTI_CLASSES; DontCare and Person_sitting ignored regions), keypoints exported into `points_dir`."""
+
+    def __init__(self, split_dir: str | os.PathLike, points_dir: str | os.PathLike):
+        images_dir, labels_dir = object_split_folders(split_dir)
+        super().__init__(list_images(images_dir), points_dir)
+        self.labels = [read_object_labels(labels_dir / f"{path.stem}.txt") for path in self.images]
+
+    def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
+        return self.labels[i]
 
 
 class KittiSource:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from yolopoint_ros.classes import IGNORED_REGION
 from yolopoint_ros.features.postprocess import CELL, sample_descriptors
 
 # --------------------------------------------------------------------------------------------- detector
@@ -173,6 +174,19 @@ def bbox_ciou(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-7) -> torch.Tens
     return iou - (centre_sq / diagonal_sq + v * alpha)
 
 
+def outside_regions(regions: torch.Tensor, shape: torch.Size, stride: float) -> torch.Tensor:
+    """B×A×ny×nx float weights: 0 for the cells whose centre lies in one of the regions of their image (R×6 rows
+    image, class, cx, cy, w, h pixels), 1 elsewhere."""
+    batch, num_anchors, ny, nx = shape
+    centre_x = (torch.arange(nx, device=regions.device) + 0.5) * stride
+    centre_y = (torch.arange(ny, device=regions.device) + 0.5) * stride
+    x0, x1 = (regions[:, 2] - regions[:, 4] / 2)[:, None], (regions[:, 2] + regions[:, 4] / 2)[:, None]
+    y0, y1 = (regions[:, 3] - regions[:, 5] / 2)[:, None], (regions[:, 3] + regions[:, 5] / 2)[:, None]
+    inside = (((centre_y >= y0) & (centre_y <= y1))[:, :, None] & ((centre_x >= x0) & (centre_x <= x1))[:, None, :])
+    covered = torch.zeros(batch, ny, nx, device=regions.device).index_add_(0, regions[:, 0].long(), inside.float())
+    return (covered == 0).float()[:, None].expand(batch, num_anchors, ny, nx).clone()
+
+
 @dataclass(frozen=True)
 class ObjectLossGains:
     """YOLOv5's hyp.scratch gains for 3 levels; cls scales with nc/80 and obj with the image area / 640²."""
@@ -192,15 +206,20 @@ def object_loss(raw_maps: list[torch.Tensor], targets: torch.Tensor, anchors: to
 
     CIoU box loss, BCE objectness against the detached IoU of each assigned cell (balance 4/1/0.4), BCE
     classes (one-hot, only when nc > 1). Unlike YOLOv5 the sum is not multiplied by the batch size: the
-    other YOLOPoint losses are means too. Returns (total, {'box', 'obj', 'cls'}).
+    other YOLOPoint losses are means too. Targets of class IGNORED_REGION (KITTI DontCare, COCO crowd) are no
+    objects, and the cells whose centres they cover are not background either: they are left out of the
+    objectness loss unless a real target is assigned to them. Returns (total, {'box', 'obj', 'cls'}).
     """
     num_classes = raw_maps[0].shape[-1] - 5
+    ignored = targets[:, 1] == IGNORED_REGION
+    regions, targets = targets[ignored], targets[~ignored]
     assigned = build_targets(targets, anchors, strides, [tuple(m.shape[2:4]) for m in raw_maps])
     zero = raw_maps[0].sum() * 0.0
     l_box, l_obj, l_cls = zero, zero, zero
     for level, (prediction, t) in enumerate(zip(raw_maps, assigned, strict=True)):
         prediction = prediction.float()
         objectness_target = torch.zeros_like(prediction[..., 4])
+        weight = outside_regions(regions, prediction.shape[:4], float(strides[level])) if len(regions) else None
         if len(t.image):
             cell = prediction[t.image, t.anchor, t.gj, t.gi]
             xy = cell[:, :2].sigmoid() * 2 - 0.5
@@ -208,12 +227,14 @@ def object_loss(raw_maps: list[torch.Tensor], targets: torch.Tensor, anchors: to
             iou = bbox_ciou(torch.cat((xy, wh), 1), t.box)
             l_box = l_box + (1.0 - iou).mean()
             objectness_target[t.image, t.anchor, t.gj, t.gi] = iou.detach().clamp(min=0).to(objectness_target)
+            if weight is not None:
+                weight[t.image, t.anchor, t.gj, t.gi] = 1.0
             if num_classes > 1:
                 class_target = torch.zeros_like(cell[:, 5:])
                 class_target[torch.arange(len(t.class_id)), t.class_id] = 1.0
                 l_cls = l_cls + F.binary_cross_entropy_with_logits(cell[:, 5:], class_target)
         l_obj = l_obj + OBJECTNESS_BALANCE[level] * F.binary_cross_entropy_with_logits(prediction[..., 4],
-                                                                                      objectness_target)
+                                                                                      objectness_target, weight)
     area_gain = image_hw[0] * image_hw[1] / 640.0 ** 2
     parts = {"box": l_box * gains.box, "obj": l_obj * gains.obj * area_gain,
              "cls": l_cls * gains.cls * num_classes / 80}
