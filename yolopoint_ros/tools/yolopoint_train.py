@@ -24,7 +24,14 @@ from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import CheckpointError, ConfigError, YolopointError
 from yolopoint_ros.model import VARIANTS, YOLOPoint, build_model, load_checkpoint
 from yolopoint_ros.model.optimize import fuse_batchnorm
-from yolopoint_ros.train.datasets import FolderSource, KittiSource, PairDataset
+from yolopoint_ros.train.datasets import (
+    CocoSource,
+    FolderSource,
+    KittiObjectSource,
+    KittiSource,
+    LabelledImages,
+    PairDataset,
+)
 from yolopoint_ros.train.distributed import Processes, from_environment, process_device, stop
 from yolopoint_ros.train.export import ExportConfig, export_folder
 from yolopoint_ros.train.losses import DescriptorLossConfig
@@ -97,10 +104,18 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--images", type=Path, help="folder of training images")
     source.add_argument("--kitti", type=Path, nargs="+",
                         help="KITTI-layout sequence folders with labels/ (kitti_synth), one --points folder each")
+    source.add_argument("--coco", type=Path, metavar="ROOT",
+                        help="COCO 2017: ROOT/<split>/ images, ROOT/annotations/instances_<split>.json boxes and "
+                             "class list (crowd regions ignored)")
+    source.add_argument("--kitti-object", type=Path, metavar="TRAINING",
+                        help="KITTI object detection 'training' folder: image_2/ and label_2/ (the 7 classes; "
+                             "DontCare and Person_sitting ignored regions)")
+    joint.add_argument("--split", default="train2017", help="the --coco split (default train2017)")
     joint.add_argument("--points", type=Path, nargs="+", required=True,
                        help="keypoint labels written by `export`: one folder, or one per --kitti sequence")
     joint.add_argument("--labels", type=Path, help="YOLO label folder (<stem>.txt: class cx cy w h, normalised)")
-    joint.add_argument("--names", help=f"comma-separated class names (default the KITTI {len(KITTI_CLASSES)})")
+    joint.add_argument("--names", help=f"comma-separated class names of --images labels (default the KITTI "
+                                       f"{len(KITTI_CLASSES)})")
     joint.add_argument("--init", type=Path, help="start from this checkpoint; its Detect layer is replaced when "
                                                  "the class count differs")
     joint.add_argument("--freeze-backbone", type=int, default=0, metavar="EPOCHS",
@@ -150,16 +165,25 @@ def run_shapes(args: argparse.Namespace, processes: Processes) -> Trainer:
                    _train_config(args, args.lr or 1e-3), processes)
 
 
-def run_joint(args: argparse.Namespace, processes: Processes) -> Trainer:
+def joint_source(args: argparse.Namespace) -> tuple[LabelledImages | KittiSource, list[str]]:
+    """The training images of `joint` and their class names."""
     names = [n.strip() for n in args.names.split(",")] if args.names else list(KITTI_CLASSES)
+    if args.names and args.images is None and (args.coco is not None or names != list(KITTI_CLASSES)):
+        raise ConfigError("--names: the class list comes with --kitti, --kitti-object and --coco; leave it out")
     if args.kitti is not None:
-        if args.names and names != list(KITTI_CLASSES):
-            raise ConfigError("--names: a --kitti sequence is labelled with the KITTI classes; leave --names out")
-        source = KittiSource(args.kitti, args.points)
-    else:
-        if len(args.points) != 1:
-            raise ConfigError("--points: --images takes one keypoint folder")
-        source = FolderSource(args.images, args.points[0], args.labels, len(names))
+        return KittiSource(args.kitti, args.points), names
+    if len(args.points) != 1:
+        raise ConfigError("--points: --images, --coco and --kitti-object take one keypoint folder")
+    if args.coco is not None:
+        source = CocoSource(args.coco, args.split, args.points[0])
+        return source, list(source.names)
+    if args.kitti_object is not None:
+        return KittiObjectSource(args.kitti_object, args.points[0]), names
+    return FolderSource(args.images, args.points[0], args.labels, len(names)), names
+
+
+def run_joint(args: argparse.Namespace, processes: Processes) -> Trainer:
+    source, names = joint_source(args)
     if not 0.0 <= args.mosaic <= 1.0:
         raise ConfigError(f"--mosaic {args.mosaic}: a probability in [0, 1]")
     if args.max_gap < 1:

@@ -76,7 +76,10 @@ def start(processes: Processes, device: torch.device, timeout_s: float = DEFAULT
 
 
 def stop() -> None:
+    """Leave the process group once every process is done. The barrier also lets gloo's worker threads finish
+    with the last collectives: destroying the group while one of them still releases a Python tensor deadlocks."""
     if dist.is_initialized():
+        dist.barrier()
         dist.destroy_process_group()
 
 
