@@ -32,7 +32,14 @@ from yolopoint_ros.train.datasets import (
     LabelledImages,
     PairDataset,
 )
-from yolopoint_ros.train.distributed import Processes, from_environment, process_device, stop
+from yolopoint_ros.train.distributed import (
+    Processes,
+    error_line,
+    from_environment,
+    lost_peer,
+    process_device,
+    stop,
+)
 from yolopoint_ros.train.export import ExportConfig, export_folder
 from yolopoint_ros.train.losses import DescriptorLossConfig
 from yolopoint_ros.train.shapes import ShapesDataset
@@ -237,10 +244,11 @@ def main(argv: list[str] | None = None) -> int:
     except YolopointError as exc:
         print(f"{where} {exc}", file=sys.stderr)
         return 2
-    except torch.distributed.DistError as exc:
-        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"{where} another process of the run is gone ({first_line}); torchrun's report names the rank that "
-              "failed. Resume from the last checkpoint with --resume", file=sys.stderr)
+    except RuntimeError as exc:
+        if not lost_peer(exc):
+            raise
+        print(f"{where} another process of the run is gone ({error_line(exc)}); the torchrun report of the machine "
+              "it ran on names its rank. Resume from the last checkpoint with --resume", file=sys.stderr)
         return 3
     return 0
 

@@ -18,6 +18,8 @@ from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.model.device import resolve_device
 
 DEFAULT_TIMEOUT_S = 300.0  # a collective that waits longer than this for a lost process fails the run
+# What gloo and NCCL say when a peer is gone; gloo raises a plain RuntimeError, not a torch.distributed.DistError.
+LOST_PEER_MARKERS = ("Connection closed by peer", "Connection reset by peer", "NCCL", "Timed out", "timed out")
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,18 @@ def stop() -> None:
     if dist.is_initialized():
         dist.barrier()
         dist.destroy_process_group()
+
+
+def lost_peer(exc: BaseException) -> bool:
+    """Whether a collective failed because another process of the run is gone (died, or unreachable)."""
+    return dist.is_initialized() and (isinstance(exc, dist.DistError) or
+                                      any(marker in str(exc) for marker in LOST_PEER_MARKERS))
+
+
+def error_line(exc: BaseException) -> str:
+    """The first line of an error without gloo's source location (`[.../pair.cc:553] `)."""
+    line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return line.split("] ", 1)[1] if line.startswith("[") and "] " in line else line
 
 
 def rank_seed(seed: int, rank: int) -> int:
