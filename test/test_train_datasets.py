@@ -16,7 +16,7 @@ from yolopoint_ros.data.kitti_object import read_object_labels
 from yolopoint_ros.errors import DatasetError
 from yolopoint_ros.model import load_checkpoint
 from yolopoint_ros.tools.yolopoint_train import main
-from yolopoint_ros.train.datasets import CocoSource, KittiObjectSource
+from yolopoint_ros.train.datasets import CocoSource, KittiObjectSource, PairDataset, collate
 from yolopoint_ros.train.losses import object_loss
 
 TINY = ["--img-size", "64x96", "--device", "cpu", "--log-every", "1000", "--steps", "1", "--batch", "2"]
@@ -142,19 +142,22 @@ def test_a_bad_kitti_label_line_is_refused_naming_the_file_and_the_line(tmp_path
         read_object_labels(tmp_path / "000008.txt")
 
 
-def test_joint_trains_on_coco_with_its_class_list_and_on_kitti_object_with_the_kitti_classes(tmp_path):
+def test_joint_trains_on_coco_with_its_class_list_and_kitti_object_pairs_carry_the_ignored_regions(tmp_path, capsys):
     _write_coco(tmp_path / "coco")
     _points(tmp_path / "coco_points", COCO_IMAGES)
     assert main(["joint", str(tmp_path / "coco_run"), "--coco", str(tmp_path / "coco"), "--points",
                  str(tmp_path / "coco_points"), *TINY]) == 0
     assert load_checkpoint(tmp_path / "coco_run" / "last.pth.tar")[1].names == ("person", "car", "dog")
-    _write_kitti_object(tmp_path / "training")
-    _points(tmp_path / "kitti_points", KITTI_LABELS)
-    assert main(["joint", str(tmp_path / "kitti_run"), "--kitti-object", str(tmp_path / "training"), "--points",
-                 str(tmp_path / "kitti_points"), "--init", str(tmp_path / "coco_run" / "last.pth.tar"), *TINY]) == 0
-    assert load_checkpoint(tmp_path / "kitti_run" / "last.pth.tar")[1].names == KITTI_CLASSES
     assert main(["joint", str(tmp_path / "x"), "--coco", str(tmp_path / "coco"), "--points",
                  str(tmp_path / "coco_points"), "--names", "a,b", *TINY]) == 2
+    assert main(["joint", str(tmp_path / "y"), "--kitti-object", str(tmp_path / "training"), "--points",
+                 str(tmp_path / "coco_points"), *TINY]) == 2
+    assert "training/image_2: not found; pass the KITTI object 'training' folder" in capsys.readouterr().err
+    _write_kitti_object(tmp_path / "training")
+    pairs = PairDataset(KittiObjectSource(tmp_path / "training", _points_for(tmp_path, KITTI_LABELS)), (64, 96),
+                        mosaic_prob=0.0)
+    classes = {int(c) for p in range(6) for c in collate([pairs[p]])["targets"][:, 1]}
+    assert classes <= {IGNORED_REGION, *range(len(KITTI_CLASSES))} and IGNORED_REGION in classes
 
 
 def test_an_ignored_region_takes_its_cells_out_of_the_objectness_loss_and_nothing_else():

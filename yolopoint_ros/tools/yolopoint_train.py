@@ -8,6 +8,8 @@ adaptation) and `joint` (keypoints, descriptors and objects on image pairs).
       --stereo 0.25 --temporal 0.25
   yolopoint_train joint runs/kitti --kitti data/sequences/00 --points runs/points --init YOLOPointN.pth.tar \\
       --freeze-backbone 20 --lr 1e-4
+  yolopoint_train joint runs/coco --coco coco --points runs/coco_points          (coco/train2017, annotations/)
+  yolopoint_train joint runs/kitti --kitti-object data_object/training --points runs/kitti_points --init ...
   torchrun --nproc-per-node 4 $(which yolopoint_train) joint runs/joint ... --batch 64   (DDP: 4 processes)
 """
 
@@ -63,7 +65,8 @@ def _common(parser: argparse.ArgumentParser, lr_help: str) -> None:
     parser.add_argument("out", type=Path, help="run folder (checkpoints, log.csv, loss_curves.png)")
     parser.add_argument("--variant", choices=list(VARIANTS), default="n", help="network size (default n)")
     parser.add_argument("--img-size", type=image_size, default=(256, 320), help="HxW, multiples of 32 (256x320)")
-    parser.add_argument("--batch", type=int, default=8, help="images per step (default 8)")
+    parser.add_argument("--batch", type=int, default=8,
+                        help="images per optimisation step over all processes (the global batch; default 8)")
     parser.add_argument("--steps", type=int, default=1000, help="total optimisation steps (default 1000)")
     parser.add_argument("--lr", type=float, help=lr_help)
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")

@@ -1,7 +1,8 @@
 """The training loop: tasks (shapes, joint), Adam, freezing, checkpoints (official layout), CSV log, PNG curves, resume.
 
 A run lives in one folder: `last.pth.tar`, `best.pth.tar`, `checkpoints/step_NNNNNNN.pth.tar`, `log.csv` and
-`loss_curves.png`. Samples are drawn by global position, so `--resume` continues the same sample stream.
+`loss_curves.png`. Samples are drawn by global position, so `--resume` continues the same sample stream, and under
+torchrun every process trains a DistributedDataParallel copy on its slice of each step; rank 0 writes the folder.
 """
 
 from __future__ import annotations
@@ -101,7 +102,7 @@ class JointTask:
         images = batch["image"]
         out = model(torch.cat((images, batch["warped"])))
         semi, semi_warped = out["semi"].chunk(2)
-        desc, desc_warped = out["desc"].chunk(2)
+        desc, desc_warped = out["desc"].float().chunk(2)  # under --amp: sample at float32 pixel coordinates
         det = detector_loss(semi, batch["keypoint_map"], batch["valid_mask"], share.num_valid_cells.get("valid_mask"))
         det_warp = detector_loss(semi_warped, batch["warped_keypoint_map"], batch["warped_valid_mask"],
                                  share.num_valid_cells.get("warped_valid_mask"))
