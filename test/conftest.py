@@ -12,6 +12,17 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(1,
 os.environ["YOLOPOINT_WEIGHTS_DIR"] = tempfile.mkdtemp(prefix="yolopoint_test_cache_")
 atexit.register(shutil.rmtree, os.environ["YOLOPOINT_WEIGHTS_DIR"], True)
 
+import pytest  # noqa: E402
 import torch  # noqa: E402
 
 torch.set_num_threads(2)
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread for the test, as torchrun gives each of its processes (and 2 threads on this shared 2-core
+    machine ran a training step 2-3x slower than one)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

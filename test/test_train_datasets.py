@@ -142,7 +142,8 @@ def test_a_bad_kitti_label_line_is_refused_naming_the_file_and_the_line(tmp_path
         read_object_labels(tmp_path / "000008.txt")
 
 
-def test_joint_trains_on_coco_with_its_class_list_and_kitti_object_pairs_carry_the_ignored_regions(tmp_path, capsys):
+def test_joint_trains_on_coco_with_its_class_list_and_kitti_object_pairs_carry_the_ignored_regions(tmp_path, capsys,
+                                                                                                   one_thread):
     _write_coco(tmp_path / "coco")
     _points(tmp_path / "coco_points", COCO_IMAGES)
     assert main(["joint", str(tmp_path / "coco_run"), "--coco", str(tmp_path / "coco"), "--points",

@@ -42,7 +42,7 @@ def _parameters(path: Path) -> dict[str, torch.Tensor]:
     return {name: state[name] for name, _ in build_model("n", 7).named_parameters()}
 
 
-def test_two_gloo_processes_train_the_parameters_of_one_process_with_the_same_global_batch(tmp_path):
+def test_two_gloo_processes_train_the_parameters_of_one_process_with_the_same_global_batch(tmp_path, one_thread):
     # BatchNorm: each process normalises its micro-batch with that micro-batch's statistics (no SyncBatchNorm on
     # CPU), so the single process has to see the same groups: --batch 4 --micro-batch 2 (two accumulated passes
     # of 2 images) against 2 processes of 2 images each, the same 4 images per step in the same halves.
@@ -105,7 +105,7 @@ def test_a_killed_rank_ends_the_run_within_a_minute_naming_the_rank_and_the_last
     assert step >= 2 and step % 2 == 0 and info.variant == "n"
 
 
-def test_export_splits_the_images_across_ranks_with_the_result_of_one_process(tmp_path, monkeypatch):
+def test_export_splits_the_images_across_ranks_with_the_result_of_one_process(tmp_path, monkeypatch, one_thread):
     from test_train import _write_shapes_folder
 
     from yolopoint_ros.classes import KITTI_CLASSES
@@ -114,7 +114,7 @@ def test_export_splits_the_images_across_ranks_with_the_result_of_one_process(tm
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "detector.pth.tar", build_model("n", 7), list(KITTI_CLASSES))
     _write_shapes_folder(tmp_path / "images", 3)
-    args = ["export", str(tmp_path / "detector.pth.tar"), str(tmp_path / "images"), "--num-homographies", "3",
+    args = ["export", str(tmp_path / "detector.pth.tar"), str(tmp_path / "images"), "--num-homographies", "2",
             "--threshold", "0.0", "--device", "cpu"]
     assert main([*args[:3], str(tmp_path / "single"), *args[3:]]) == 0
     # A process of a torchrun export needs no process group: its rank and the number of processes suffice.
