@@ -81,7 +81,8 @@ def _rank(pid: int) -> str | None:
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds the rank's process in /proc (Linux)")
-def test_a_killed_rank_ends_the_run_within_a_minute_naming_the_rank_and_the_last_checkpoint_loads(tmp_path):
+def test_a_killed_rank_ends_the_run_within_a_minute_naming_the_rank_and_the_last_checkpoint_loads(tmp_path,
+                                                                                                    one_thread):
     out = tmp_path / "run"
     run = _torchrun(2, "shapes", str(out), "--steps", "100000", "--batch", "2", "--checkpoint-every", "2", *TINY)
     try:
@@ -103,6 +104,10 @@ def test_a_killed_rank_ends_the_run_within_a_minute_naming_the_rank_and_the_last
     model, info = load_checkpoint(out / "last.pth.tar")
     step = torch.load(out / "last.pth.tar", weights_only=True)["global_step"]
     assert step >= 2 and step % 2 == 0 and info.variant == "n"
+    # One process continues the two's run from it, and clears what a killed writer may have left.
+    assert main(["shapes", str(out), "--steps", str(step + 1), "--batch", "2", "--resume", *TINY]) == 0
+    assert torch.load(out / "last.pth.tar", weights_only=True)["global_step"] == step + 1
+    assert not list(out.glob(".*.partial"))
 
 
 def test_export_splits_the_images_across_ranks_with_the_result_of_one_process(tmp_path, monkeypatch, one_thread):

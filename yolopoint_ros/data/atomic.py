@@ -22,7 +22,7 @@ def atomic_path(target: str | os.PathLike, suffix: str = "", clean_stale: bool =
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     if clean_stale:
-        _remove_stale_partials(target)
+        remove_stale_partials(target.parent, target.name)
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".partial", dir=target.parent))
     tmp = tmp_dir / (target.name + suffix)
     try:
@@ -32,9 +32,10 @@ def atomic_path(target: str | os.PathLike, suffix: str = "", clean_stale: bool =
         shutil.rmtree(tmp_dir, ignore_errors=True)
 
 
-def _remove_stale_partials(target: Path) -> None:
-    for leftover in target.parent.glob(f".{target.name}.*.partial"):
-        pid = leftover.name[len(target.name) + 2:].split(".", 1)[0]
+def remove_stale_partials(folder: str | os.PathLike, name: str = "*") -> None:
+    """Remove the temporary folders that writers of `folder/name` (default: any file) left when they were killed."""
+    for leftover in Path(folder).glob(f".{name}.*.partial"):
+        pid = leftover.name[:-len(".partial")].rsplit(".", 2)[-2]  # .<name>.<pid>.<random>.partial
         if pid.isdigit() and not _alive(int(pid)):
             shutil.rmtree(leftover, ignore_errors=True)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.data.atomic import atomic_path, remove_stale_partials
 from yolopoint_ros.errors import CheckpointError, ConfigError
 from yolopoint_ros.model import YOLOPoint, save_checkpoint
 from yolopoint_ros.progress import ProgressBar
@@ -294,6 +294,8 @@ class Trainer:
         main = self.processes.is_main
         if main:
             self.out.mkdir(parents=True, exist_ok=True)
+            for folder in (self.out, self.out / "checkpoints"):
+                remove_stale_partials(folder)  # what a killed run was writing (its last complete files stay)
             self._write_log()  # drops rows past a resumed checkpoint
         loader = torch.utils.data.DataLoader(
             self.dataset, batch_size=cfg.batch // self.processes.world_size // self.accumulation,
