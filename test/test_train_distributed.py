@@ -1,6 +1,7 @@
 """`yolopoint_train` under torchrun on CPU (gloo): two processes train what one process trains with the same global
 batch and seed, rank 0 alone writes, --resume restores every rank, a killed rank ends the run, export splits."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -30,11 +31,18 @@ def _finish(process: subprocess.Popen, timeout_s: float = 120) -> str:
     try:
         output, _ = process.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
-        process.kill()  # the launcher's workers die with it (torchrun's death signal)
+        _kill(process)
         output, _ = process.communicate()
         raise AssertionError(f"torchrun still running after {timeout_s} s:\n{output[-3000:]}") from None
     assert process.returncode == 0, output[-3000:]
     return output
+
+
+def _kill(launcher: subprocess.Popen) -> None:
+    """SIGKILL torchrun and its workers (they run in sessions of their own and outlive a killed launcher)."""
+    for pid in [*_children(launcher.pid), launcher.pid]:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
 
 
 def _parameters(path: Path) -> dict[str, torch.Tensor]:
@@ -71,6 +79,8 @@ def _parameters_at_init() -> dict[str, torch.Tensor]:
 
 
 def _children(pid: int) -> list[int]:
+    if not Path(f"/proc/{pid}/task").is_dir():
+        return []
     return [int(c) for task in os.listdir(f"/proc/{pid}/task")
             for c in Path(f"/proc/{pid}/task/{task}/children").read_text().split()]
 
@@ -97,7 +107,7 @@ def test_a_killed_rank_ends_the_run_within_a_minute_naming_the_rank_and_the_last
         output, _ = run.communicate(timeout=60)
     finally:
         if run.poll() is None:
-            run.kill()
+            _kill(run)
     assert time.monotonic() - killed_at < 60
     assert run.returncode != 0
     assert "rank      : 1" in output and "SIGKILL" in output, output[-3000:]  # torchrun's report names it
