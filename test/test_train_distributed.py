@@ -40,7 +40,10 @@ def _finish(process: subprocess.Popen, timeout_s: float = 120) -> str:
 
 def _kill(launcher: subprocess.Popen) -> None:
     """SIGKILL torchrun and its workers (they run in sessions of their own and outlive a killed launcher)."""
-    for pid in [*_children(launcher.pid), launcher.pid]:
+    workers: list[int] = []
+    with contextlib.suppress(FileNotFoundError):  # the launcher may be exiting
+        workers = _children(launcher.pid)
+    for pid in [*workers, launcher.pid]:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
 
