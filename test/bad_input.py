@@ -165,6 +165,10 @@ CASES: tuple[Case, ...] = (
          "--batch 1", "{points_garbage}/a.npz: not a keypoint file"),
     Case("yolopoint_train", "non-finite value", "joint {out}/run --images {images} --points {points} --labels "
          "{yolo_labels_nan} --steps 1 --batch 1", "{yolo_labels_nan}/a.txt:1"),
+    Case("yolopoint_train", "binary garbage", "joint {out}/run --kitti-object {kitti_object_binary} --points "
+         "{kitti_object_binary}/points --steps 1 --batch 1", "{kitti_object_binary}/label_2/000000.txt:1"),
+    Case("yolopoint_train", "truncated file", "joint {out}/run --coco {coco_truncated} --points {points} --steps 1",
+         "{coco_truncated}/annotations/instances_train2017.json:1:"),
     # yolopoint_demo: its first step's refusal is its own
     Case("yolopoint_demo", "file for a folder", "--out {out}/a_file --frames 2 --offline", "{out}/a_file"),
     # vo_node: the params file, the weights, a bad value of each parameter kind (ROS arguments)
@@ -358,6 +362,16 @@ def build_corpus(root: Path) -> dict[str, str]:
     files["yolo_labels_nan"] = root / "yolo_labels_nan"
     files["yolo_labels_nan"].mkdir()
     (files["yolo_labels_nan"] / "a.txt").write_text("0 0.5 nan 0.2 0.2\n")
+    # Object-detection datasets in their own layouts: a KITTI object split, a COCO root.
+    files["kitti_object_binary"] = root / "kitti_object"
+    for folder in ("image_2", "label_2", "points"):
+        (files["kitti_object_binary"] / folder).mkdir(parents=True)
+    shutil.copy(files["images"] / "a.png", files["kitti_object_binary"] / "image_2" / "000000.png")
+    shutil.copy(files["points"] / "a.npz", files["kitti_object_binary"] / "points" / "000000.npz")
+    shutil.copy(files["garbage"], files["kitti_object_binary"] / "label_2" / "000000.txt")
+    files["coco_truncated"] = root / "coco"
+    (files["coco_truncated"] / "annotations").mkdir(parents=True)
+    (files["coco_truncated"] / "annotations" / "instances_train2017.json").write_text('{"images": [{"id": 1, "fil')
     return {name: str(path) for name, path in files.items()}
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from yolopoint_ros.classes import IGNORED_REGION, KITTI_CLASSES
+from yolopoint_ros.data.text import numbered_lines
 from yolopoint_ros.errors import DatasetError
 
 IGNORED_TYPES = ("DontCare", "Person_sitting")
@@ -23,10 +24,10 @@ def read_object_labels(path: str | os.PathLike) -> np.ndarray:
     """One label_2 file -> M×5 float32 (class_id, x_min, y_min, x_max, y_max) pixels; class_id IGNORED_REGION for
     DontCare and Person_sitting. A missing or malformed file is a DatasetError naming the file and the line."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise DatasetError(f"{path}: KITTI label file not found (every image_2 image needs its label_2 .txt)")
     rows = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in numbered_lines(path, "a KITTI object label file (15 fields per line)"):
         fields = line.split()
         if not fields:
             continue
