@@ -63,6 +63,9 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
+PARAMS_FILE_FORMAT = "a ROS 2 parameters file (YAML: the node name, under it ros__parameters, under that name: value)"
+
+
 def init_ros(name: str, ros_args: list[str]) -> None:
     """rclpy.init with the `--ros-args` sections, leaving the signals to stop_on_signals; ConfigError (one line, the
     file and line) for a malformed ROS argument or params file."""
@@ -94,9 +97,6 @@ def _c_stderr_dropped_on_error() -> Iterator[None]:
         held.seek(0)
         sys.stderr.buffer.write(held.read())
         sys.stderr.flush()
-
-
-PARAMS_FILE_FORMAT = "a ROS 2 parameters file (YAML: the node name, under it ros__parameters, under that name: value)"
 
 
 def _params_files(ros_args: list[str]) -> list[str]:
