@@ -4,32 +4,24 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import TextIO
+from typing import BinaryIO
 
 import numpy as np
 
 from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
+
+POSES_FORMAT = "12 numbers per line: a 3×4 row-major pose"
 
 
 def read_poses(path: str | os.PathLike) -> np.ndarray:
     """Read a KITTI poses file into N×4×4 T_world_cam; raises DatasetError naming the file and line."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: poses file not found (expected KITTI format, 12 numbers per line)")
-    rows = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            values = [float(v) for v in line.split()]
-        except ValueError as exc:
-            raise DatasetError(f"{path}:{line_no}: not a number ({exc}); expected 12 numbers per line") from exc
-        if len(values) != 12 or not np.all(np.isfinite(values)):
-            raise DatasetError(f"{path}:{line_no}: expected 12 finite numbers (a 3×4 pose), got {len(values)}")
-        rows.append(values)
+    rows = [finite_numbers(line.split(), f"{path}:{line_no}", 12, POSES_FORMAT)
+            for line_no, line in numbered_lines(path, f"a KITTI poses file ({POSES_FORMAT})") if line.strip()]
     if not rows:
-        raise DatasetError(f"{path}: no poses in file")
+        raise DatasetError(f"{path}: no poses in the file; expected a KITTI poses file ({POSES_FORMAT})")
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     poses[:, :3, :4] = np.asarray(rows).reshape(-1, 3, 4)
     return poses
@@ -56,24 +48,34 @@ class TrajectoryWriter:
     """Appends one KITTI pose line per frame, and its stamp to times_path_for(path), flushing both.
 
     A killed run keeps every finished frame; the stamps let an evaluation pair poses with ground truth
-    even when frames were dropped.
+    even when frames were dropped. A write that fails (full disk) is undone, so the files never end in a cut line.
     """
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self.times_path = times_path_for(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: TextIO = open(self.path, "w")  # noqa: SIM115 (lives as long as the writer)
-        self._times: TextIO = open(self.times_path, "w")  # noqa: SIM115
+        # Unbuffered: each line reaches the file at once, and a failed one can be cut off again.
+        self._file: BinaryIO = open(self.path, "wb", buffering=0)  # noqa: SIM115 (lives as long as the writer)
+        self._times: BinaryIO = open(self.times_path, "wb", buffering=0)  # noqa: SIM115
 
     def write(self, T_world_cam: np.ndarray, stamp_s: float) -> None:
         if not np.all(np.isfinite(T_world_cam)) or not np.isfinite(stamp_s):
             raise ValueError("refusing to write a non-finite pose or stamp")
         # The stamp goes first: a pose line is only ever present together with its stamp.
-        for file, line in ((self._times, f"{stamp_s:.9f}\n"), (self._file, format_pose(T_world_cam) + "\n")):
-            file.write(line)
-            file.flush()
-            os.fsync(file.fileno())
+        lines = ((self._times, f"{stamp_s:.9f}\n"), (self._file, format_pose(T_world_cam) + "\n"))
+        ends = [file.tell() for file, _ in lines]
+        for file, line in lines:
+            try:
+                data = memoryview(line.encode())
+                while data:
+                    data = data[file.write(data):]
+                os.fsync(file.fileno())
+            except OSError as exc:
+                for (undone, _), end in zip(lines, ends, strict=True):
+                    os.ftruncate(undone.fileno(), end)
+                    undone.seek(end)
+                raise OSError(exc.errno, exc.strerror, file.name) from exc
 
     def close(self) -> None:
         self._file.close()

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import sys
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.data.poses import TrajectoryWriter
@@ -72,9 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return run(args)
-    except YolopointError as exc:
-        print(f"vo_offline: error: {exc}", file=sys.stderr)
-        return 2
+    except (YolopointError, OSError) as exc:
+        return report_error("vo_offline", exc)
 
 
 def run(args: argparse.Namespace) -> int:

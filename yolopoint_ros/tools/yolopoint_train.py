@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import sys
 from pathlib import Path
 
 import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.cli import report_error
 from yolopoint_ros.errors import CheckpointError, ConfigError, YolopointError
 from yolopoint_ros.model import VARIANTS, YOLOPoint, build_model, load_checkpoint
 from yolopoint_ros.model.optimize import fuse_batchnorm
@@ -223,14 +225,21 @@ def run_export(args: argparse.Namespace, processes: Processes) -> int:
                          processes=processes)
 
 
+def _remove_unfinished_run(out: Path) -> None:
+    """A new run folder that failed before its first checkpoint holds nothing worth keeping: it goes again."""
+    if not any(out.glob("*.pth.tar")):
+        shutil.rmtree(out, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     torch.manual_seed(args.seed)  # before the model is built: the initial weights follow --seed
-    where = "yolopoint_train:"
+    where, processes = "yolopoint_train", None
+    new_run = not args.out.exists()
     try:
         processes = from_environment()
         if processes.distributed:
-            where = f"yolopoint_train: rank {processes.rank}/{processes.world_size}:"
+            where = f"yolopoint_train: rank {processes.rank}/{processes.world_size}"
         if args.command == "export":
             count = run_export(args, processes)
             if processes.is_main:
@@ -244,13 +253,14 @@ def main(argv: list[str] | None = None) -> int:
         if processes.is_main:
             print(f"yolopoint_train: step {trainer.step}, loss {last.get('total', float('nan')):.4f}; "
                   f"checkpoints in {args.out}")
-    except YolopointError as exc:
-        print(f"{where} {exc}", file=sys.stderr)
-        return 2
+    except (YolopointError, OSError) as exc:
+        if new_run and args.command != "export" and (processes is None or processes.is_main):
+            _remove_unfinished_run(args.out)
+        return report_error(where, exc)
     except RuntimeError as exc:
         if not lost_peer(exc):
             raise
-        print(f"{where} another process of the run is gone ({error_line(exc)}); the torchrun report of the machine "
+        print(f"{where}: another process of the run is gone ({error_line(exc)}); the torchrun report of the machine "
               "it ran on names its rank. Resume from the last checkpoint with --resume", file=sys.stderr)
         return 3
     return 0
