@@ -22,19 +22,33 @@ def atomic_path(target: str | os.PathLike, suffix: str = "", clean_stale: bool =
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     if clean_stale:
-        _remove_stale_partials(target)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".partial", dir=target.parent))
+        remove_stale_partials(target.parent, target.name)
+    try:
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".partial",
+                                        dir=target.parent))
+    except OSError as exc:
+        raise _naming(exc, target) from exc
     tmp = tmp_dir / (target.name + suffix)
     try:
         yield tmp
         os.replace(tmp, target)
+    except OSError as exc:
+        if exc.filename is None or str(exc.filename).startswith(str(tmp_dir)):
+            raise _naming(exc, target) from exc
+        raise
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
 
 
-def _remove_stale_partials(target: Path) -> None:
-    for leftover in target.parent.glob(f".{target.name}.*.partial"):
-        pid = leftover.name[len(target.name) + 2:].split(".", 1)[0]
+def _naming(exc: OSError, target: Path) -> OSError:
+    """The same error about `target`: a failed write names the file the user asked for, not our temporary."""
+    return OSError(exc.errno, exc.strerror or str(exc), str(target))
+
+
+def remove_stale_partials(folder: str | os.PathLike, name: str = "*") -> None:
+    """Remove the temporary folders that writers of `folder/name` (default: any file) left when they were killed."""
+    for leftover in Path(folder).glob(f".{name}.*.partial"):
+        pid = leftover.name[:-len(".partial")].rsplit(".", 2)[-2]  # .<name>.<pid>.<random>.partial
         if pid.isdigit() and not _alive(int(pid)):
             shutil.rmtree(leftover, ignore_errors=True)
 
@@ -47,3 +61,23 @@ def _alive(pid: int) -> bool:
     except PermissionError:  # exists, owned by someone else
         return True
     return True
+
+
+@contextlib.contextmanager
+def removed_on_failure(*targets: str | os.PathLike) -> Iterator[None]:
+    """For outputs of many files (a dataset, a trajectory and its stamps): whatever of `targets` did not exist
+    before is removed again when the block fails, with the folders made for it, so a failed run leaves nothing."""
+    created = [path for path in map(Path, targets) if not (path.exists() or path.is_symlink())]
+    made_folders = {folder for path in created for folder in path.parents if not folder.exists()}
+    try:
+        yield
+    except BaseException:
+        for path in created:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+        for folder in sorted(made_folders, key=lambda p: len(p.parts), reverse=True):
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when empty
+        raise

@@ -18,7 +18,9 @@ import numpy as np
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.atomic import atomic_path
+from yolopoint_ros.data.image_file import read_image_file, write_image_file
 from yolopoint_ros.data.poses import read_poses, write_poses
+from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
 
 PROJECTION_KEYS = ("P0", "P1", "P2", "P3")
@@ -30,6 +32,8 @@ KITTI_EPOCH_S = 1_317_600_000.0  # 2011-10-03 00:00:00 UTC
 LABEL_FOLDER = "labels"
 DEPTH_FOLDERS = ("depth_0", "depth_1")  # per-pixel depth of cameras 0 and 1 (also that of 2 and 3: same viewpoints)
 DEPTH_SCALE = 256.0  # uint16 value per metre, as in the KITTI depth benchmark
+CALIB_FORMAT = "lines 'P0: 12 numbers' ... 'P3: 12 numbers'"
+LABEL_FORMAT = "class_name track_id moving x_min y_min x_max y_max"
 
 
 def image_name(index: int) -> str:
@@ -43,23 +47,13 @@ def image_name(index: int) -> str:
 def read_calib(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read the P0..P3 projections (3×4) of a KITTI calib.txt; other keys (Tr:) are ignored."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: calib.txt not found (expected lines 'P0: 12 numbers' ... 'P3: ...')")
     projections: dict[str, np.ndarray] = {}
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in numbered_lines(path, f"a KITTI calib.txt ({CALIB_FORMAT})"):
         key, sep, rest = line.partition(":")
         key = key.strip()
-        if not sep or key not in PROJECTION_KEYS:
-            continue
-        try:
-            values = np.array([float(v) for v in rest.split()], dtype=np.float64)
-        except ValueError as exc:
-            raise DatasetError(f"{path}:{line_no}: {key} holds a non-number ({exc}); expected 12 numbers") from exc
-        if values.size != 12 or not np.all(np.isfinite(values)):
-            raise DatasetError(
-                f"{path}:{line_no}: {key} must be 12 finite numbers (a 3×4 projection), got {values.size}"
-            )
-        projections[key] = values.reshape(3, 4)
+        if sep and key in PROJECTION_KEYS:
+            values = finite_numbers(rest.split(), f"{path}:{line_no}", 12, f"{key}: a 3×4 projection")
+            projections[key] = np.array(values, dtype=np.float64).reshape(3, 4)
     missing = [k for k in REQUIRED_PROJECTIONS if k not in projections]
     if missing:
         raise DatasetError(
@@ -86,16 +80,9 @@ def write_calib(path: str | os.PathLike, projections: Mapping[str, np.ndarray]) 
 def read_times(path: str | os.PathLike) -> np.ndarray:
     """Read times.txt (seconds, one per line) into a float64 array."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: times.txt not found (expected one timestamp in seconds per line)")
-    times = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            times.append(float(line))
-        except ValueError as exc:
-            raise DatasetError(f"{path}:{line_no}: not a number ({exc}); expected seconds, one per line") from exc
+    what = "a KITTI times.txt (one timestamp in seconds per line)"
+    times = [finite_numbers(line.split(), f"{path}:{line_no}", 1, "seconds, one per line")[0]
+             for line_no, line in numbered_lines(path, what) if line.strip()]
     return np.asarray(times, dtype=np.float64)
 
 
@@ -121,28 +108,27 @@ class ObjectLabel:
 def read_labels(path: str | os.PathLike) -> list[ObjectLabel]:
     """Read one labels/NNNNNN.txt: lines `class_name track_id moving x_min y_min x_max y_max`."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: label file not found (every frame needs one; an empty file = no objects)")
     labels = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in numbered_lines(path, f"a label file, one line per object: {LABEL_FORMAT} "
+                                              "(every frame needs one; an empty file = no objects)"):
         fields = line.split()
         if not fields:
             continue
         where = f"{path}:{line_no}"
         if len(fields) != 7:
-            raise DatasetError(f"{where}: expected 'class_name track_id moving x_min y_min x_max y_max'")
+            raise DatasetError(f"{where}: {len(fields)} values, expected 7: {LABEL_FORMAT}")
         class_name = fields[0]
         if class_name not in KITTI_CLASSES:
             raise DatasetError(f"{where}: unknown class {class_name!r}; use one of {', '.join(KITTI_CLASSES)}")
         try:
             track_id, moving = int(fields[1]), int(fields[2])
-            box = tuple(float(v) for v in fields[3:])
         except ValueError as exc:
-            raise DatasetError(f"{where}: {exc}; track_id and moving are integers, the box 4 numbers") from exc
+            raise DatasetError(f"{where}: {exc}; track_id and moving are integers ({LABEL_FORMAT})") from exc
         if moving not in (0, 1):
             raise DatasetError(f"{where}: moving must be 0 or 1, got {moving}")
-        if not np.all(np.isfinite(box)) or box[0] > box[2] or box[1] > box[3]:
-            raise DatasetError(f"{where}: box {box} must be finite with x_min <= x_max and y_min <= y_max")
+        box = tuple(finite_numbers(fields[3:], where, 4, "the box x_min y_min x_max y_max in pixels"))
+        if box[0] > box[2] or box[1] > box[3]:
+            raise DatasetError(f"{where}: box {box} must have x_min <= x_max and y_min <= y_max")
         labels.append(ObjectLabel(track_id, class_name, bool(moving), box))  # type: ignore[arg-type]
     return labels
 
@@ -217,6 +203,7 @@ class KittiSequence:
             raise DatasetError(f"{left}: folder missing; a KITTI sequence needs image_0/ (and image_1/ for stereo)")
         count = _numbered_pngs(left)
         self._folders: dict[int, Path] = {0: left}
+        self._image_sizes: dict[int, tuple[int, int]] = {}  # (height, width) per camera pair
         for cam in (1, 2, 3):
             folder = self.path / IMAGE_FOLDERS[cam]
             if folder.is_dir():
@@ -290,9 +277,14 @@ class KittiSequence:
         """uint8 H×W for cameras 0/1, H×W×3 BGR for cameras 2/3."""
         path = self.image_path(i, cam)
         flags = cv2.IMREAD_GRAYSCALE if cam in (0, 1) else cv2.IMREAD_COLOR
-        image = cv2.imread(str(path), flags)
+        image = read_image_file(path, flags)
         if image is None:
             raise DatasetError(f"{path}: cannot be read as an image (corrupt or not a PNG); re-extract it")
+        # One size per camera pair (gray 0/1, colour 2/3): the first image read sets it.
+        size = self._image_sizes.setdefault(cam // 2, image.shape[:2])
+        if image.shape[:2] != size:
+            raise DatasetError(f"{path}: {image.shape[1]}x{image.shape[0]} pixels, but the sequence's images of "
+                               f"cameras {cam // 2 * 2}/{cam // 2 * 2 + 1} are {size[1]}x{size[0]}; re-extract it")
         return image
 
     def depth(self, i: int, cam: int = 0) -> np.ndarray:
@@ -302,7 +294,7 @@ class KittiSequence:
         path = self.path / DEPTH_FOLDERS[cam] / f"{image_name(self._numbers[i])}.png"
         if not path.is_file():
             raise DatasetError(f"{path}: depth missing; render the sequence with `kitti_synth --depth`")
-        depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        depth = read_image_file(path)
         if depth is None or depth.dtype != np.uint16 or depth.shape != (self.camera.height, self.camera.width):
             raise DatasetError(f"{path}: not a {self.camera.width}x{self.camera.height} uint16 depth PNG; "
                                "render it again with `kitti_synth --depth`")
@@ -339,8 +331,7 @@ class KittiWriter:
         with atomic_path(target) as tmp:
             # Fast settings (run-length, level 1): encoding time would dominate synthetic rendering otherwise.
             params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
-            if not cv2.imwrite(str(tmp), image, params):
-                raise DatasetError(f"{target}: cv2.imwrite failed; check free disk space and permissions")
+            write_image_file(tmp, image, params)
         return target
 
     def write_depth(self, index: int, cam: int, depth_m: np.ndarray) -> Path:
@@ -348,8 +339,7 @@ class KittiWriter:
         target = self.path / DEPTH_FOLDERS[cam] / f"{image_name(index)}.png"
         encoded = np.rint(np.clip(depth_m, 0.0, np.iinfo(np.uint16).max / DEPTH_SCALE) * DEPTH_SCALE)
         with atomic_path(target) as tmp:
-            if not cv2.imwrite(str(tmp), encoded.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-                raise DatasetError(f"{target}: cv2.imwrite failed; check free disk space and permissions")
+            write_image_file(tmp, encoded.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 1])
         return target
 
     def write_labels(self, index: int, labels: Sequence[ObjectLabel]) -> Path:

@@ -7,6 +7,7 @@ resumed run draws the same samples it would have drawn.
 from __future__ import annotations
 
 import os
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +17,11 @@ import numpy as np
 import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.data.coco import read_instances
+from yolopoint_ros.data.image_file import read_image_file
 from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.data.kitti_object import object_split_folders, read_object_labels
+from yolopoint_ros.data.text import finite_numbers, numbered_lines
 from yolopoint_ros.errors import DatasetError
 from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.train.correspondence import (
@@ -74,7 +79,7 @@ def photometric_augment(rng: np.random.Generator, image: np.ndarray) -> np.ndarr
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """An image file as uint8 BGR H×W×3 (grey files are repeated into three channels)."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    image = read_image_file(path, cv2.IMREAD_COLOR)
     if image is None:
         raise DatasetError(f"{path}: cannot be read as an image (corrupt or unsupported); remove or replace it")
     return image
@@ -96,7 +101,8 @@ def list_images(folder: str | os.PathLike) -> list[Path]:
 
 @dataclass(frozen=True)
 class Sample:
-    """One labelled training image: BGR uint8, keypoints K×2 (u, v), boxes M×5 (class_id, x0, y0, x1, y1) px."""
+    """One labelled training image: BGR uint8, keypoints K×2 (u, v), boxes M×5 (class_id, x0, y0, x1, y1) px;
+    class_id IGNORED_REGION marks a region the detector is neither rewarded nor penalised for (KITTI DontCare)."""
 
     image: np.ndarray
     points_px: np.ndarray
@@ -107,8 +113,13 @@ def read_points(path: Path) -> np.ndarray:
     """The pseudo ground truth `points` (K×2 (u, v)) of one image, as written by `yolopoint_train export`."""
     if not path.is_file():
         raise DatasetError(f"{path}: keypoint labels missing; run `yolopoint_train export` over these images first")
-    with np.load(path) as data:
-        points = np.asarray(data["points"], np.float32)
+    try:
+        with np.load(path) as data:
+            points = np.asarray(data["points"], np.float32)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        reason = f"{type(exc).__name__}: {str(exc).split('.')[0]}"
+        raise DatasetError(f"{path}: not a keypoint file of `yolopoint_train export` ({reason}); export the image "
+                           "again") from exc
     if points.ndim != 2 or points.shape[1] != 2:
         raise DatasetError(f"{path}: `points` must be K×2 (u, v), got {points.shape}; export the image again")
     return points
@@ -119,42 +130,95 @@ def read_yolo_labels(path: Path, width: int, height: int, num_classes: int) -> n
     if not path.is_file():
         return np.zeros((0, 5), np.float32)
     rows = []
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    for line_no, line in numbered_lines(path, "a YOLO label file: lines 'class cx cy w h' (normalised)"):
         fields = line.split()
         if not fields:
             continue
-        try:
-            class_id, cx, cy, w, h = int(fields[0]), *(float(v) for v in fields[1:5])
-        except (ValueError, TypeError) as exc:
-            raise DatasetError(f"{path}:{line_no}: expected 'class cx cy w h' (normalised), got {line!r}") from exc
-        if len(fields) != 5 or not 0 <= class_id < num_classes:
-            raise DatasetError(f"{path}:{line_no}: need 5 fields and a class id in 0..{num_classes - 1}: {line!r}")
+        where = f"{path}:{line_no}"
+        cx, cy, w, h = finite_numbers(fields[1:], where, 4, "'class cx cy w h' (normalised)")
+        if not fields[0].isdigit() or not 0 <= int(fields[0]) < num_classes:
+            raise DatasetError(f"{where}: the class id {fields[0]!r} must be an integer in 0..{num_classes - 1}")
+        class_id = int(fields[0])
         rows.append([class_id, (cx - w / 2) * width, (cy - h / 2) * height, (cx + w / 2) * width,
                      (cy + h / 2) * height])
     return np.array(rows, np.float32).reshape(-1, 5)
 
 
-class FolderSource:
-    """Images of a folder, keypoints from `points_dir/<stem>.npz`, optional YOLO labels `labels_dir/<stem>.txt`."""
+class LabelledImages:
+    """Images with the keypoints `export` wrote for them (`points_dir/<stem>.npz`) and boxes (`boxes`)."""
 
-    def __init__(self, images_dir: str | os.PathLike, points_dir: str | os.PathLike,
-                 labels_dir: str | os.PathLike | None = None, num_classes: int = len(KITTI_CLASSES)):
-        self.images = list_images(images_dir)
+    def __init__(self, images: Sequence[Path], points_dir: str | os.PathLike):
+        self.images = list(images)
         self.points_dir = Path(points_dir)
-        self.labels_dir = Path(labels_dir) if labels_dir is not None else None
-        self.num_classes = num_classes
 
     def __len__(self) -> int:
         return len(self.images)
 
+    def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
+        """M×5 (class_id, x0, y0, x1, y1) pixel boxes of image i (class_id IGNORED_REGION: an ignored region)."""
+        return np.zeros((0, 5), np.float32)
+
     def __getitem__(self, i: int) -> Sample:
         path = self.images[i]
         image = read_image(path)
-        boxes = np.zeros((0, 5), np.float32)
-        if self.labels_dir is not None:
-            boxes = read_yolo_labels(self.labels_dir / f"{path.stem}.txt", image.shape[1], image.shape[0],
-                                     self.num_classes)
-        return Sample(image, read_points(self.points_dir / f"{path.stem}.npz"), boxes)
+        return Sample(image, read_points(self.points_dir / f"{path.stem}.npz"), self.boxes(i, image))
+
+
+class FolderSource(LabelledImages):
+    """Images of a folder, keypoints from `points_dir/<stem>.npz`, optional YOLO labels `labels_dir/<stem>.txt`."""
+
+    def __init__(self, images_dir: str | os.PathLike, points_dir: str | os.PathLike,
+                 labels_dir: str | os.PathLike | None = None, num_classes: int = len(KITTI_CLASSES)):
+        super().__init__(list_images(images_dir), points_dir)
+        self.labels_dir = Path(labels_dir) if labels_dir is not None else None
+        self.num_classes = num_classes
+
+    def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
+        if self.labels_dir is None:
+            return super().boxes(i, image)
+        return read_yolo_labels(self.labels_dir / f"{self.images[i].stem}.txt", image.shape[1], image.shape[0],
+                                self.num_classes)
+
+
+class CocoSource(LabelledImages):
+    """A COCO 2017 split: `<root>/<split>/` images, `<root>/annotations/instances_<split>.json` boxes and class
+    list (crowd regions ignored), keypoints exported into `points_dir`."""
+
+    def __init__(self, root: str | os.PathLike, split: str, points_dir: str | os.PathLike):
+        root = Path(root)
+        self.instances = read_instances(root / "annotations" / f"instances_{split}.json")
+        images_dir = root / split
+        super().__init__([images_dir / entry.file_name for entry in self.instances.images], points_dir)
+        missing = [path for path in self.images if not path.is_file()]
+        if missing:
+            raise DatasetError(f"{missing[0]}: image of the annotation file not found ({len(missing)} of "
+                               f"{len(self.images)} missing); unpack {split}.zip into {images_dir}")
+        if not self.images:
+            raise DatasetError(f"{root / 'annotations' / f'instances_{split}.json'}: no images listed")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.instances.names
+
+    def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
+        entry = self.instances.images[i]
+        if image.shape[:2] != (entry.height, entry.width):
+            raise DatasetError(f"{self.images[i]}: {image.shape[1]}×{image.shape[0]} px, but the annotation file "
+                               f"says {entry.width}×{entry.height}; the image does not belong to these annotations")
+        return entry.boxes
+
+
+class KittiObjectSource(LabelledImages):
+    """The KITTI object detection benchmark's `training` folder: `image_2/NNNNNN.png` and `label_2/NNNNNN.txt`
+    (KITTI_CLASSES; DontCare and Person_sitting ignored regions), keypoints exported into `points_dir`."""
+
+    def __init__(self, split_dir: str | os.PathLike, points_dir: str | os.PathLike):
+        images_dir, labels_dir = object_split_folders(split_dir)
+        super().__init__(list_images(images_dir), points_dir)
+        self.labels = [read_object_labels(labels_dir / f"{path.stem}.txt") for path in self.images]
+
+    def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
+        return self.labels[i]
 
 
 class KittiSource:
