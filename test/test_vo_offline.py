@@ -147,7 +147,7 @@ def test_mono_on_urban_with_ground_truth_scale_has_no_nan_and_says_so(synth_sequ
                                "--frames", "0:150", align="sim3")
     assert "scale source: ground-truth step lengths" in capsys.readouterr().out
     assert metrics["frames"] == 150 and np.isfinite(metrics["t_rel_percent"])
-    # measured: t_rel 23 % (Sim(3)-aligned): frame-to-frame mono drifts in rotation; only sanity is asserted
+    # Only sanity is asserted: at 620×188 with 1000 ORB features the mono map drifts (see test_mono.py)
 
 
 def test_yolopoint_frontend_runs_from_a_weights_file(wall_sequence, tmp_path, capsys):
