@@ -127,7 +127,7 @@ class MonoMap:
         self._tracks = _Tracks.empty(0)
         self._previous: tuple[Features, np.ndarray] | None = None  # the last frame's keypoints and track ids
         self._unseen: _Unseen | None = None
-        self.initialized = False
+        self._initialized = False
         self._ever_initialized = False
         self._frames = 0
 
@@ -141,7 +141,7 @@ class MonoMap:
         self._frames += 1
         x_cur = normalized(features.keypoints_px, self.camera)
         tracks = self._tracks.carried(temporal, len(features))
-        if not self.initialized:
+        if not self._initialized:
             return self._initialize(features, x_cur, track_ids)
         unseen = self._unseen_points(temporal)
         known = np.flatnonzero(np.isfinite(tracks.points[:, 0]))
@@ -265,7 +265,7 @@ class MonoMap:
         tracks.first_x[matched] = normalized(keyframe.features.keypoints_px[matches.index_a], self.camera)
         tracks.first_P[matched] = invert_transform(keyframe.T_map_cam)[:3, :]
         self._triangulate(tracks, x_cur, invert_transform(T_map_cur)[:3, :])
-        self.initialized = True
+        self._initialized = True
         self._keyframe = None
         self._unseen = None
         restarted, self._ever_initialized = self._ever_initialized, True
@@ -278,7 +278,7 @@ class MonoMap:
 
     def _lose(self, features: Features, track_ids: np.ndarray) -> MonoStep:
         """Tracking failed: the map is dropped and this frame is the keyframe of the re-initialisation."""
-        self.initialized = False
+        self._initialized = False
         T_guess = self._T_map_cam @ self._last_step
         self._keyframe = _Keyframe(features, T_guess, self._frames)
         self._unseen = None
