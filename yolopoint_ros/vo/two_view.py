@@ -1,0 +1,211 @@
+"""Two-view geometry of mono VO: triangulation, and the initialiser that picks an essential matrix or a
+homography (as ORB-SLAM's does) and accepts a motion only with enough parallax."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from yolopoint_ros.camera import Camera
+from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.vo.config import VOConfig
+
+_ESSENTIAL_METHODS = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC}
+# ORB-SLAM's model scores: chi-square at 95 % for 1 (a point-to-line distance) and 2 (a point transfer) dofs.
+_CHI2_LINE = 3.841
+_CHI2_POINT = 5.991
+# A homography explaining this share of the score or more means a plane or no parallax (ORB-SLAM: 0.40–0.45).
+_HOMOGRAPHY_SCORE_RATIO = 0.45
+# A pure rotation scoring this share of the homography's score means there is no translation to initialise from.
+_ROTATION_SCORE_RATIO = 0.9
+# The best motion hypothesis must triangulate this many times more good points than the second best.
+_AMBIGUITY_RATIO = 0.75
+
+
+@dataclass(frozen=True)
+class TwoViewInit:
+    """An initial motion: T_ref_cur (pose of the current camera in the reference camera frame, translation of
+    unit length), the model it came from, and what it was accepted on: the good points and their parallax."""
+
+    T_ref_cur: np.ndarray
+    model: str  # 'essential' or 'homography'
+    num_points: int
+    parallax_deg: float
+
+
+def normalized(keypoints_px: np.ndarray, camera: Camera) -> np.ndarray:
+    """N×2 pixels -> N×2 normalised image coordinates (x/z, y/z)."""
+    return np.stack([(keypoints_px[:, 0] - camera.cx) / camera.fx, (keypoints_px[:, 1] - camera.cy) / camera.fy],
+                    axis=1).astype(np.float64)
+
+
+def triangulate(P_a: np.ndarray, P_b: np.ndarray, x_a: np.ndarray, x_b: np.ndarray) -> np.ndarray:
+    """N×3 world points from two views by linear triangulation (the DLT rows, solved in least squares for the
+    inhomogeneous point). P_a, P_b: 3×4 or N×3×4 cam_from_world [R|t]; x_a, x_b: N×2 normalised coordinates.
+    Points without a solution (parallel rays) come back non-finite."""
+    P_a, P_b = np.broadcast_to(P_a, (len(x_a), 3, 4)), np.broadcast_to(P_b, (len(x_b), 3, 4))
+    rows = [x_a[:, :1] * P_a[:, 2] - P_a[:, 0], x_a[:, 1:] * P_a[:, 2] - P_a[:, 1],
+            x_b[:, :1] * P_b[:, 2] - P_b[:, 0], x_b[:, 1:] * P_b[:, 2] - P_b[:, 1]]
+    A = np.stack(rows, axis=1)
+    normal = np.einsum("nki,nkj->nij", A[:, :, :3], A[:, :, :3])
+    right = -np.einsum("nki,nk->ni", A[:, :, :3], A[:, :, 3])
+    singular = np.abs(np.linalg.det(normal)) < 1e-15
+    normal[singular] = np.eye(3)
+    points = np.linalg.solve(normal, right[:, :, None])[:, :, 0]
+    points[singular] = np.nan
+    return points
+
+
+def check_points(points: np.ndarray, P_a: np.ndarray, P_b: np.ndarray, x_a: np.ndarray, x_b: np.ndarray,
+                 max_error_px: float, fx: float) -> tuple[np.ndarray, np.ndarray]:
+    """(good, parallax_deg) per point: finite, in front of both cameras, reprojected within max_error_px in both."""
+    good = np.isfinite(points).all(axis=1)
+    centres = []
+    for P, x in ((P_a, x_a), (P_b, x_b)):
+        P = np.broadcast_to(P, (len(points), 3, 4))
+        in_cam = np.einsum("nij,nj->ni", P[:, :, :3], np.nan_to_num(points)) + P[:, :, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            error_px = np.linalg.norm(in_cam[:, :2] / in_cam[:, 2:] - x, axis=1) * fx
+        good &= (in_cam[:, 2] > 0) & (error_px <= max_error_px)
+        centres.append(-np.einsum("nji,nj->ni", P[:, :, :3], P[:, :, 3]))  # -R^T t
+    rays = [np.nan_to_num(points) - centre for centre in centres]
+    cosine = np.einsum("ni,ni->n", *rays) / np.maximum(np.linalg.norm(rays[0], axis=1)
+                                                       * np.linalg.norm(rays[1], axis=1), 1e-12)
+    return good, np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+
+
+def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera,
+                        config: VOConfig) -> TwoViewInit | None:
+    """The motion between a reference frame and the current one from their matches, or None when the two
+    views do not fix it: too few matches, too little parallax (a standstill, a pure rotation), or two motions
+    that explain the matches about equally well (a plane seen from too close a viewpoint)."""
+    min_points = config.mono_init_min_points
+    if len(keypoints_ref_px) < max(min_points, 8):
+        return None
+    ref = np.ascontiguousarray(keypoints_ref_px, np.float64)
+    cur = np.ascontiguousarray(keypoints_cur_px, np.float64)
+    sigma = config.essential_threshold_px
+    try:
+        H, h_mask = cv2.findHomography(ref, cur, cv2.RANSAC, np.sqrt(_CHI2_POINT) * sigma)
+        E, _ = cv2.findEssentialMat(ref, cur, camera.K, _ESSENTIAL_METHODS[config.essential_method],
+                                    config.essential_confidence, sigma)
+    except cv2.error:
+        return None
+    if H is None or E is None or E.shape != (3, 3):
+        return None
+    h_inliers = h_mask.reshape(-1) > 0
+    score_h = _homography_score(H, ref, cur, sigma)
+    score_e = _essential_score(E, camera.K, ref, cur, sigma)
+    # A rotation alone explaining the matches about as well as the homography (a rotation is one): no baseline
+    # yet, as in a pure rotation or a standstill.
+    K_inv = np.linalg.inv(camera.K)
+    rotation = _fit_rotation(normalized(ref[h_inliers], camera), normalized(cur[h_inliers], camera))
+    if _homography_score(camera.K @ rotation @ K_inv, ref, cur, sigma) > _ROTATION_SCORE_RATIO * score_h:
+        return None
+    model = "homography" if score_h / max(score_h + score_e, 1e-12) > _HOMOGRAPHY_SCORE_RATIO else "essential"
+    if model == "homography":
+        _, rotations, translations, _ = cv2.decomposeHomographyMat(H, camera.K)
+        motions = list(zip(rotations, translations, strict=True))
+    else:
+        R_a, R_b, t = cv2.decomposeEssentialMat(E)
+        motions = [(R, s * t) for R in (R_a, R_b) for s in (1.0, -1.0)]
+    x_ref, x_cur = normalized(ref, camera), normalized(cur, camera)
+    P_ref = np.hstack([np.eye(3), np.zeros((3, 1))])
+    tried = []
+    for R, t in motions:
+        norm = float(np.linalg.norm(t))
+        if norm < 1e-9:
+            continue
+        P_cur = np.hstack([R, t.reshape(3, 1) / norm])
+        points = triangulate(P_ref, P_cur, x_ref, x_cur)
+        good, parallax = check_points(points, P_ref, P_cur, x_ref, x_cur, 2.0 * sigma, camera.fx)
+        tried.append((int(good.sum()), P_cur, points, good, parallax))
+    if not tried:
+        return None
+    tried.sort(key=lambda entry: -entry[0])
+    num_good, P_cur, points, good, parallax = tried[0]
+    if num_good < min_points or (len(tried) > 1 and tried[1][0] > _AMBIGUITY_RATIO * num_good):
+        return None
+    if model == "essential":
+        # RANSAC's best minimal sample leaves the rotation up to a degree off on a short forward baseline:
+        # refine the motion on all matches, then triangulate again.
+        P_cur = refine_essential_motion(P_cur, x_ref, x_cur, sigma / camera.fx)
+        points = triangulate(P_ref, P_cur, x_ref, x_cur)
+        good, parallax = check_points(points, P_ref, P_cur, x_ref, x_cur, 2.0 * sigma, camera.fx)
+        if good.sum() < min_points:
+            return None
+    # ORB-SLAM's test: the min_points-th largest parallax of the good points is large enough.
+    parallax_deg = float(np.sort(parallax[good])[::-1][min_points - 1])
+    if parallax_deg < config.mono_min_parallax_deg:
+        return None
+    T_cur_ref = np.eye(4)
+    T_cur_ref[:3, :] = P_cur
+    return TwoViewInit(invert_transform(T_cur_ref), model, int(good.sum()), parallax_deg)
+
+
+def refine_essential_motion(P_cur: np.ndarray, x_ref: np.ndarray, x_cur: np.ndarray, sigma: float,
+                            iterations: int = 10) -> np.ndarray:
+    """The motion [R|t] (|t| = 1) minimising the robust (Cauchy, scale sigma, normalised units) Sampson error of
+    the matches x_ref -> x_cur (N×2 normalised), by Gauss-Newton from P_cur; 5 dofs (t stays on the sphere)."""
+    R, t = P_cur[:, :3], P_cur[:, 3] / np.linalg.norm(P_cur[:, 3])
+    h_ref, h_cur = np.c_[x_ref, np.ones(len(x_ref))], np.c_[x_cur, np.ones(len(x_cur))]
+
+    def moved(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tangent = np.linalg.svd(t.reshape(1, 3))[2][1:]
+        t_new = t + delta[3] * tangent[0] + delta[4] * tangent[1]
+        return cv2.Rodrigues(delta[:3])[0] @ R, t_new / np.linalg.norm(t_new)
+
+    def sampson(R_: np.ndarray, t_: np.ndarray) -> np.ndarray:
+        E = _skew(t_) @ R_
+        epipolar_cur, epipolar_ref = h_ref @ E.T, h_cur @ E
+        return np.sum(h_cur * epipolar_cur, axis=1) / np.sqrt(
+            epipolar_cur[:, 0] ** 2 + epipolar_cur[:, 1] ** 2 + epipolar_ref[:, 0] ** 2 + epipolar_ref[:, 1] ** 2)
+
+    step = 1e-7
+    for _ in range(iterations):
+        residual = sampson(R, t)
+        jacobian = np.stack([(sampson(*moved(step * np.eye(5)[k])) - residual) / step for k in range(5)], axis=1)
+        weight = np.sqrt(1.0 / (1.0 + (residual / sigma) ** 2))
+        delta = np.linalg.lstsq(jacobian * weight[:, None], -residual * weight, rcond=None)[0]
+        R, t = moved(delta)
+        if np.linalg.norm(delta) < 1e-10:
+            break
+    return np.hstack([R, t.reshape(3, 1)])
+
+
+def _fit_rotation(x_a: np.ndarray, x_b: np.ndarray) -> np.ndarray:
+    """The rotation R best turning the rays of x_a onto those of x_b (N×2 normalised), x_b ~ R x_a (Kabsch)."""
+    rays_a, rays_b = (np.c_[x, np.ones(len(x))] for x in (x_a, x_b))
+    rays_a /= np.linalg.norm(rays_a, axis=1, keepdims=True)
+    rays_b /= np.linalg.norm(rays_b, axis=1, keepdims=True)
+    u, _, vt = np.linalg.svd(rays_b.T @ rays_a)
+    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _homography_score(H: np.ndarray, ref: np.ndarray, cur: np.ndarray, sigma: float) -> float:
+    """ORB-SLAM's CheckHomography: symmetric transfer errors, each truncated at the chi-square bound."""
+    score = 0.0
+    for M, a, b in ((H, ref, cur), (np.linalg.inv(H), cur, ref)):
+        transferred = cv2.perspectiveTransform(a.reshape(-1, 1, 2), M).reshape(-1, 2)
+        chi2 = np.sum((transferred - b) ** 2, axis=1) / sigma**2
+        score += float(np.sum(np.where(chi2 < _CHI2_POINT, _CHI2_POINT - chi2, 0.0)))
+    return score
+
+
+def _essential_score(E: np.ndarray, K: np.ndarray, ref: np.ndarray, cur: np.ndarray, sigma: float) -> float:
+    """ORB-SLAM's CheckFundamental: point-to-epipolar-line distances in both images, scored like the homography's."""
+    K_inv = np.linalg.inv(K)
+    F = K_inv.T @ E @ K_inv
+    score = 0.0
+    for M, a, b in ((F, ref, cur), (F.T, cur, ref)):
+        a_h, b_h = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
+        lines = a_h @ M.T
+        chi2 = np.sum(b_h * lines, axis=1) ** 2 / np.maximum(lines[:, 0] ** 2 + lines[:, 1] ** 2, 1e-12) / sigma**2
+        score += float(np.sum(np.where(chi2 < _CHI2_LINE, _CHI2_POINT - chi2, 0.0)))
+    return score
