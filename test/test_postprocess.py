@@ -12,7 +12,6 @@ from yolopoint_ros.features.postprocess import (
     greedy_box_nms,
     keypoint_heatmap,
     sample_descriptors,
-    simple_nms,
 )
 from yolopoint_ros.features.preprocess import plan_input, preprocess
 from yolopoint_ros.features.yolopoint_config import YoloPointConfig
@@ -31,14 +30,31 @@ def greedy_point_nms(scores: np.ndarray, radius: int) -> set[tuple[int, int]]:
 
 
 @pytest.mark.parametrize("radius", [1, 2, 4, 8])
-def test_max_pool_nms_keeps_exactly_the_greedy_points(radius):
+def test_nms_keeps_exactly_the_greedy_points(radius):
     generator = torch.Generator().manual_seed(radius)
     heatmaps = torch.rand(3, 40, 56, generator=generator, dtype=torch.float64)  # distinct with certainty
-    suppressed = simple_nms(heatmaps, radius)
-    for heatmap, result in zip(heatmaps.numpy(), suppressed.numpy(), strict=True):
-        kept = {(int(y), int(x)) for y, x in zip(*np.nonzero(result), strict=True)}
+    for heatmap, (keypoints_px, scores) in zip(heatmaps.numpy(), extract_keypoints(heatmaps, radius, 0.0, 0),
+                                               strict=True):
+        kept = {(int(y), int(x)) for x, y in keypoints_px.tolist()}
         assert kept == greedy_point_nms(heatmap, radius)
-        assert np.array_equal(result[result > 0], heatmap[result > 0])  # kept scores untouched
+        assert np.array_equal(scores.numpy(), heatmap[keypoints_px[:, 1].long(), keypoints_px[:, 0].long()])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nms_of_a_sparse_clustered_heatmap_keeps_the_greedy_points_above_the_threshold(seed):
+    # Like a trained network's heatmap at threshold 0.005: ~2 % of pixels, in clusters of touching squares,
+    # where most points are settled by the first round and the rest by rounds on the candidate list.
+    generator = torch.Generator().manual_seed(seed)
+    blobs = (torch.rand(2, 1, 30, 80, generator=generator, dtype=torch.float64) > 0.93).double()
+    clusters = torch.nn.functional.interpolate(blobs, scale_factor=4, mode="nearest")[:, 0]
+    heatmaps = clusters * torch.rand(2, 120, 320, generator=generator, dtype=torch.float64) * 0.1
+    threshold = 0.02
+    for heatmap, (keypoints_px, _) in zip(heatmaps.numpy(), extract_keypoints(heatmaps, 4, threshold, 0),
+                                          strict=True):
+        kept = {(int(y), int(x)) for x, y in keypoints_px.tolist()}
+        assert len(kept) > 50
+        assert kept == greedy_point_nms(np.where(heatmap >= threshold, heatmap, 0.0), 4) - {
+            (int(y), int(x)) for y, x in zip(*np.nonzero(heatmap < threshold), strict=True)}
 
 
 def test_heatmap_puts_cell_channel_c_at_row_c_div_8_column_c_mod_8():

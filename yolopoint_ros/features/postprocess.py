@@ -28,7 +28,10 @@ def square_max(x: torch.Tensor, radius: int) -> torch.Tensor:
         planes = x.contiguous().numpy()
         if x.dtype == torch.bool:
             planes = planes.view(np.uint8)
-        dilated = torch.from_numpy(np.stack([cv2.dilate(plane, kernel) for plane in planes]))
+        dilated = np.empty_like(planes)
+        for plane, out in zip(planes, dilated, strict=True):
+            cv2.dilate(plane, kernel, dst=out)
+        dilated = torch.from_numpy(dilated)
         return dilated.view(torch.bool) if x.dtype == torch.bool else dilated
     k = 2 * radius + 1  # a square max is a row max of column maxes: 2k, not k², work
     planes = x.unsqueeze(1).float() if x.dtype == torch.bool else x.unsqueeze(1)
@@ -37,54 +40,82 @@ def square_max(x: torch.Tensor, radius: int) -> torch.Tensor:
     return squares > 0 if x.dtype == torch.bool else squares
 
 
-def simple_nms(scores: torch.Tensor, nms_radius: int) -> torch.Tensor:
-    """Greedy non-maximum suppression in (2r+1)×(2r+1) squares, from square maxima so it runs on the GPU.
-
-    B×H×W -> the same with suppressed scores set to 0. Unlike LightGlue's two fixed rounds, the rounds
-    repeat until nothing changes, which keeps exactly what greedy NMS (take the best, suppress its square,
-    repeat) keeps when scores are distinct: every round only adds points greedy NMS keeps, and at the fixed
-    point every point is kept or within reach of a kept one.
-    """
-    if nms_radius == 0:
-        return scores
-    keep = scores == square_max(scores, nms_radius)
-    while True:
-        suppressed = square_max(keep, nms_radius)
-        free_scores = scores.masked_fill(suppressed, float("-inf"))
-        new_keep = keep | ((free_scores == square_max(free_scores, nms_radius)) & ~suppressed)
-        if torch.equal(new_keep, keep):
-            break
-        keep = new_keep
-    return torch.where(keep, scores, torch.zeros_like(scores))
-
-
 def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshold: float, remove_borders: int,
                       max_keypoints: int = -1, valid_hw: tuple[int, int] | None = None,
                       ) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """B×H×W heatmap -> per image (N×2 float (u, v) input pixels, N scores), best score first.
+    """B×H×W heatmap (probabilities) -> per image (N×2 float (u, v) input pixels, N scores), best score first.
 
-    Points below the threshold are dropped before NMS (they could never suppress a stronger point, so the
-    result equals threshold-after-NMS). `valid_hw` limits points to the top-left region holding image
-    pixels (pad mode): padding is cleared before NMS and the border is measured from the valid region.
+    Greedy NMS in (2r+1)×(2r+1) squares among the points at or above the threshold (those below could never
+    suppress a stronger point, so this equals threshold-after-NMS), then the border and top-k. Past one square
+    maximum of the map, only the candidates are worked on (`greedy_nms`). `valid_hw` limits points to the
+    top-left region holding image pixels (pad mode): the border is measured from it. Scores of 0 never count.
     """
     height, width = valid_hw or heatmap.shape[-2:]
-    inside = torch.zeros(heatmap.shape[-2:], dtype=torch.bool, device=heatmap.device)
-    inside[:height, :width] = True
-    candidates = heatmap.masked_fill(~inside | (heatmap < detection_threshold), 0.0)
-    scores = simple_nms(candidates, nms_radius)
+    heatmap = heatmap[:, :height, :width].contiguous()  # the padding never holds nor suppresses a point
+    flat = heatmap.view(-1)
+    index = torch.nonzero(flat >= detection_threshold if detection_threshold > 0 else flat > 0).squeeze(1)
+    scores = flat[index]
+    image, pixel = index // (height * width), index % (height * width)
+    ys, xs = pixel // width, pixel % width
     b = remove_borders
-    away_from_border = torch.zeros_like(inside)
-    away_from_border[b:height - b, b:width - b] = True
-    keep = (scores > 0) & (scores >= detection_threshold) & away_from_border
+    keep = (ys >= b) & (ys < height - b) & (xs >= b) & (xs < width - b)
+    if nms_radius > 0:
+        keep &= greedy_nms(heatmap, index, scores, nms_radius)
     results = []
-    for image_scores, image_keep in zip(scores, keep, strict=True):
-        ys, xs = torch.nonzero(image_keep, as_tuple=True)
-        point_scores = image_scores[ys, xs]
+    for i in range(heatmap.shape[0]):
+        chosen = keep & (image == i)
+        point_scores = scores[chosen]
         k = len(point_scores) if max_keypoints < 0 else min(max_keypoints, len(point_scores))
         point_scores, order = torch.topk(point_scores, k)  # sorted, best first
-        keypoints_px = torch.stack((xs[order], ys[order]), dim=1).float()
+        keypoints_px = torch.stack((xs[chosen][order], ys[chosen][order]), dim=1).float()
         results.append((keypoints_px, point_scores))
     return results
+
+
+def greedy_nms(heatmap: torch.Tensor, index: torch.Tensor, scores: torch.Tensor, radius: int) -> torch.Tensor:
+    """Which candidates greedy NMS keeps (take the best, suppress its (2r+1)² square, repeat): `index` holds
+    their flat indices into the contiguous B×H×W map in increasing order, `scores` their values (> 0); every
+    pixel scoring above a candidate must be a candidate too (a threshold does that). A bool per candidate.
+
+    The first round is dense: the square maxima of the map are kept and suppress their squares. That settles
+    all but a few hundred of the ~10 000 candidates of a trained network's heatmap at threshold 0.005; the
+    others (`_settle`) repeat the round among themselves until nothing changes. Every round only adds points
+    greedy NMS keeps, and at the fixed point every point is kept or within reach of a kept one, so the result
+    is greedy NMS's when scores are distinct (equal neighbouring maxima are both kept).
+    """
+    keep = scores == square_max(heatmap, radius).view(-1)[index]
+    kept = torch.zeros(heatmap.numel(), dtype=torch.bool, device=heatmap.device)
+    kept[index[keep]] = True
+    unresolved = ~square_max(kept.view(heatmap.shape), radius).view(-1)[index]
+    if unresolved.any():
+        keep[unresolved] = _settle(index[unresolved], scores[unresolved], heatmap.shape, radius)
+    return keep
+
+
+def _settle(index: torch.Tensor, values: torch.Tensor, shape: torch.Size, radius: int) -> torch.Tensor:
+    """Greedy NMS among points that no kept point suppresses: only the unresolved points of their squares
+    matter to them (the rest is suppressed or below the threshold), so the rounds run on this list alone."""
+    height, width = shape[-2:]
+    padded_w = width + 2 * radius  # a key per pixel of the map padded by the radius: no square wraps a row
+    row = index // width
+    key = (row + (row // height) * 2 * radius + radius) * padded_w + index % width + radius  # increasing
+    steps = torch.arange(-radius, radius + 1, device=index.device)
+    offsets = (steps[:, None] * padded_w + steps[None, :]).reshape(-1)
+    wanted = key[:, None] + offsets  # count × (2r+1)²: the keys of each point's square
+    position = torch.searchsorted(key, wanted).clamp(max=len(key) - 1)
+    point, slot = torch.nonzero(key[position] == wanted, as_tuple=True)  # pairs (point, a point in its square)
+    other = position[point, slot]
+    count = len(values)
+    keep = torch.zeros(count, dtype=torch.bool, device=index.device)
+    while True:
+        suppressed = torch.zeros(count, dtype=torch.bool, device=index.device).index_put_((point,), keep[other],
+                                                                                          accumulate=True)
+        free = values.masked_fill(suppressed, float("-inf"))
+        square = free.scatter_reduce(0, point, free[other], "amax", include_self=True)
+        new_keep = keep | (~suppressed & (free == square))
+        if torch.equal(new_keep, keep):
+            return keep
+        keep = new_keep
 
 
 def sample_descriptors(keypoints_px: torch.Tensor, dense: torch.Tensor, cell: int = CELL) -> torch.Tensor:
