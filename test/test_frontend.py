@@ -33,14 +33,28 @@ def textured(height, width, seed, channels=3):
     return rng.integers(0, 256, shape, dtype=np.uint8)
 
 
-def detect_counting_passes(frontend, images):
-    """frontend.detect(images) and the input shape of every network forward pass it made."""
+def detect_counting_passes(frontend, images, boxes=None):
+    """frontend.detect(images, boxes) and the input shape of every whole-network forward pass it made."""
     passes = []
     hook = frontend.model.register_forward_hook(lambda module, inputs, output: passes.append(inputs[0].shape))
     try:
-        return frontend.detect(images), passes
+        return frontend.detect(images, boxes), passes
     finally:
         hook.remove()
+
+
+def test_right_image_without_boxes_goes_through_the_keypoint_part_only(frontend):
+    left, right = textured(150, 170, 1), textured(150, 170, 2)
+    (whole_left, whole_right), _ = detect_counting_passes(frontend, [left, right])
+    (with_boxes, without_boxes), passes = detect_counting_passes(frontend, [left, right], boxes=[True, False])
+    assert passes == [torch.Size([1, 3, 128, 160])]  # the whole network ran on the left image alone
+    assert len(whole_right.boxes) > 0 and len(without_boxes.boxes) == 0
+    np.testing.assert_allclose(with_boxes.boxes, whole_left.boxes, atol=1e-3)
+    for alone, together in ((with_boxes, whole_left), (without_boxes, whole_right)):
+        np.testing.assert_array_equal(alone.keypoints_px, together.keypoints_px)
+        np.testing.assert_allclose(alone.descriptors, together.descriptors, atol=1e-5)
+    with pytest.raises(ConfigError, match="one flag per image"):
+        frontend.detect([left, right], boxes=[True])
 
 
 def test_stereo_pair_goes_through_one_forward_pass(frontend):

@@ -91,6 +91,31 @@ def test_every_backend_gives_eager_outputs_within_tolerance(frontends, image, ba
         torch.testing.assert_close(other["objects"][0], eager["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
 
     (reference,), (features,) = frontends["eager"].detect([image]), frontends[backend].detect([image])
+    assert_same_features(reference, features)
+
+
+@pytest.mark.parametrize("backend", ["eager", *BACKENDS])
+def test_keypoint_part_of_every_backend_gives_the_whole_network_keypoints_and_descriptors(frontends, image,
+                                                                                         backend):
+    x, _ = preprocess(image, "mono8")
+    with torch.inference_mode():
+        eager, keypoints = frontends["eager"].model(x), frontends[backend].model.keypoints(x)
+    assert set(keypoints) == {"semi", "desc"}
+    for key in ("semi", "desc"):
+        torch.testing.assert_close(keypoints[key].contiguous(), eager[key], atol=NETWORK_ATOL, rtol=1e-4)
+
+    # The stereo step's call: boxes for the left image, keypoints only for the right one.
+    right = image[:, ::-1].copy()
+    reference = frontends["eager"].detect([image, right])
+    left_features, right_features = frontends[backend].detect([image, right], boxes=[True, False])
+    assert_same_features(reference[0], left_features)
+    assert_same_features(reference[1], right_features)
+    assert len(right_features.boxes) == 0
+    np.testing.assert_allclose(left_features.boxes, reference[0].boxes, atol=1e-3)
+
+
+def assert_same_features(reference, features):
+    """Keypoints found again within KEYPOINT_PX, with the reference's descriptors (eager fp32 is the reference)."""
     assert len(reference) >= 20  # the model has enough peaks for the comparison to mean something
     distances = np.linalg.norm(reference.keypoints_px[:, None] - features.keypoints_px[None], axis=2)
     nearest = distances.argmin(axis=1)
@@ -113,15 +138,20 @@ def test_auto_backend_is_onnx_on_cpu_when_installed_else_fused(model):
 @pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
 def test_onnx_export_is_cached_by_weights_and_handles_other_sizes_and_batches(model, tmp_path):
     OnnxNetwork(model, cache_dir=tmp_path)
-    (exported,) = tmp_path.glob("*.onnx")
-    stamp = exported.stat().st_mtime_ns
+    exported = sorted(tmp_path.glob("*.onnx"))
+    assert [p.name.endswith("_keypoints.onnx") for p in exported] == [False, True]  # the whole net, its cut
+    assert exported[1].stat().st_size < 0.6 * exported[0].stat().st_size  # no detector neck and head
+    stamps = [p.stat().st_mtime_ns for p in exported]
     network = OnnxNetwork(model, cache_dir=tmp_path)
-    assert [p.stat().st_mtime_ns for p in tmp_path.glob("*.onnx")] == [stamp]  # reused, not exported again
+    assert [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("*.onnx"))] == stamps  # reused, not exported again
     x = torch.rand(2, 3, 64, 96)
     with torch.inference_mode():
-        outputs, eager = network(x), model(x)
+        outputs, eager, keypoints = network(x), model(x), network.keypoints(x)
     assert outputs["semi"].shape == (2, 65, 8, 12) and outputs["desc"].shape == (2, 64, 8, 12)
     torch.testing.assert_close(outputs["objects"][0], eager["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
+    assert set(keypoints) == {"semi", "desc"}
+    for key in ("semi", "desc"):
+        torch.testing.assert_close(keypoints[key], eager[key], atol=NETWORK_ATOL, rtol=1e-4)
 
 
 def test_unknown_or_misplaced_backends_are_refused(model):

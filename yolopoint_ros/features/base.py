@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -57,10 +58,12 @@ class Features:
 class Frontend(Protocol):
     """Turns images into Features. Images are H×W uint8 (mono) or H×W×3 uint8 in BGR order.
 
-    `detect` takes a batch (a stereo pair goes through in one call) and returns one Features per image.
+    `detect` takes a batch (a stereo pair goes through in one call) and returns one Features per image;
+    `boxes` says per image whether its objects are wanted (None: all), so a frontend may skip detection
+    for the others (a stereo pair's right image). Keypoint-only frontends ignore it.
     """
 
     name: str
     class_names: tuple[str, ...]  # index = class_id of Features.boxes; empty for keypoint-only frontends
 
-    def detect(self, images: list[np.ndarray]) -> list[Features]: ...
+    def detect(self, images: list[np.ndarray], boxes: Sequence[bool] | None = None) -> list[Features]: ...

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cv2
 import numpy as np
 
@@ -71,7 +73,7 @@ class OrbFrontend:
         self._orb = cv2.ORB_create(nfeatures=int(num_features * oversample), scaleFactor=scale_factor,
                                    nlevels=num_levels, fastThreshold=fast_threshold)
 
-    def detect(self, images: list[np.ndarray]) -> list[Features]:
+    def detect(self, images: list[np.ndarray], boxes: Sequence[bool] | None = None) -> list[Features]:
         return [self._detect_one(to_gray(image)) for image in images]
 
     def _detect_one(self, gray: np.ndarray) -> Features:
@@ -97,7 +99,7 @@ class SiftFrontend:
         self._sift = cv2.SIFT_create(nfeatures=num_features, contrastThreshold=contrast_threshold,
                                      edgeThreshold=edge_threshold)
 
-    def detect(self, images: list[np.ndarray]) -> list[Features]:
+    def detect(self, images: list[np.ndarray], boxes: Sequence[bool] | None = None) -> list[Features]:
         return [self._detect_one(to_gray(image)) for image in images]
 
     def _detect_one(self, gray: np.ndarray) -> Features:

@@ -80,30 +80,42 @@ class YoloPointFrontend:
     def descriptor_dim(self) -> int:
         return self.model.descriptor_dim
 
-    def detect(self, images: list[np.ndarray]) -> list[Features]:
-        """H×W (mono) or H×W×3 BGR uint8 images -> one Features each; same-size images share one forward pass."""
-        by_size: dict[tuple[int, ...], list[int]] = {}
+    def detect(self, images: list[np.ndarray], boxes: Sequence[bool] | None = None) -> list[Features]:
+        """H×W (mono) or H×W×3 BGR uint8 images -> one Features each; same-size images share one forward pass.
+
+        boxes: per image, whether to detect its objects (None: all). The others (a stereo pair's right image)
+        go through the keypoint part of the network only and get no boxes.
+        """
+        wanted = [True] * len(images) if boxes is None else list(boxes)
+        if len(wanted) != len(images):
+            raise ConfigError(f"{len(images)} images but {len(wanted)} box flags: give one flag per image")
+        groups: dict[tuple, list[int]] = {}
         for index, image in enumerate(images):
-            by_size.setdefault(tuple(getattr(image, "shape", ())[:2]), []).append(index)
+            groups.setdefault((tuple(getattr(image, "shape", ())[:2]), wanted[index]), []).append(index)
         results: list[Features | None] = [None] * len(images)
-        for indices in by_size.values():
-            for index, features in zip(indices, self._detect_batch([images[i] for i in indices]), strict=True):
+        for (_, with_boxes), indices in groups.items():
+            for index, features in zip(indices, self._detect_batch([images[i] for i in indices], with_boxes),
+                                       strict=True):
                 results[index] = features
         return results  # type: ignore[return-value]  (every slot is filled)
 
-    def _detect_batch(self, images: list[np.ndarray]) -> list[Features]:
+    def _detect_batch(self, images: list[np.ndarray], with_boxes: bool) -> list[Features]:
         with torch.inference_mode(), _torch_threads(self._torch_threads):
-            return self._run_batch(images)
+            return self._run_batch(images, with_boxes)
 
-    def _run_batch(self, images: list[np.ndarray]) -> list[Features]:
+    def _run_batch(self, images: list[np.ndarray], with_boxes: bool) -> list[Features]:
         cfg = self.config
         encodings = [frontend_encoding(image) for image in images]
         x, transforms = preprocess_batch(images, encodings, cfg.resize_mode, self.device)
-        outputs = self.model(x.half() if self.half else x)
+        x = x.half() if self.half else x
+        outputs = self.model(x) if with_boxes else self.model.keypoints(x)
         keypoints = extract_keypoints(keypoint_heatmap(outputs["semi"]), cfg.nms_radius, cfg.detection_threshold,
                                       cfg.remove_borders, cfg.max_keypoints, transforms[0].valid_hw)
-        decoded = outputs["objects"][0].index_select(2, self._prediction_columns)
-        boxes = box_nms(decoded, cfg.conf_thres_box, cfg.iou_thres_box, cfg.agnostic_nms, cfg.max_det)
+        if with_boxes:
+            decoded = outputs["objects"][0].index_select(2, self._prediction_columns)
+            boxes = box_nms(decoded, cfg.conf_thres_box, cfg.iou_thres_box, cfg.agnostic_nms, cfg.max_det)
+        else:
+            boxes = [torch.zeros((0, 6), device=x.device)] * len(images)
         return [
             self._to_features(keypoints_px, scores, sample_descriptors(keypoints_px, dense), image_boxes, transform)
             for (keypoints_px, scores), dense, image_boxes, transform

@@ -71,17 +71,7 @@ class YOLOPointNet(nn.Module):
         self.ConvDesc = nn.Conv2d(c3, c3, 3, 1, 1, bias=False)
 
     def forward(self, x: torch.Tensor) -> dict:
-        x = self.Conv2(self.Conv1(x))
-        xa = self.Bottleneck1(x)  # stride 4
-        x = self.Conv3(xa)  # stride 8
-        semi = self.ConvDet(self.BottleneckDet(x))
-        xb = self.Bottleneck2(x)
-
-        desc_a = self.ConvDescA(xa)
-        desc_b = _upsample2x(self.ConvDescB(xb))
-        desc = self.ConvDesc(self.BottleneckDesc(torch.cat((desc_a, desc_b), dim=1)))
-        desc = desc / torch.norm(desc, p=2, dim=1, keepdim=True)
-
+        semi, desc, xb = self._stride8(x)
         xc = self.Bottleneck3(self.Conv4(xb))  # stride 16
         x = self.SPPooling(self.Bottleneck4(self.Conv5(xc)))  # stride 32
         xd = self.Conv6(x)
@@ -90,6 +80,23 @@ class YOLOPointNet(nn.Module):
         xg = self.Bottleneck7(torch.cat((self.Conv8(xf), xe), dim=1))  # P4
         xh = self.Bottleneck8(torch.cat((self.Conv9(xg), xd), dim=1))  # P5
         return {"semi": semi, "desc": desc, "objects": self.Detect([xf, xg, xh])}
+
+    def keypoints(self, x: torch.Tensor) -> dict:
+        """The keypoint and descriptor heads only (`semi`, `desc`): the stride-8 part, no detector."""
+        semi, desc, _ = self._stride8(x)
+        return {"semi": semi, "desc": desc}
+
+    def _stride8(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(semi, unit desc, the stride-8 features the detector goes on from)."""
+        x = self.Conv2(self.Conv1(x))
+        xa = self.Bottleneck1(x)  # stride 4
+        x = self.Conv3(xa)  # stride 8
+        semi = self.ConvDet(self.BottleneckDet(x))
+        xb = self.Bottleneck2(x)
+        desc_a = self.ConvDescA(xa)
+        desc_b = _upsample2x(self.ConvDescB(xb))
+        desc = self.ConvDesc(self.BottleneckDesc(torch.cat((desc_a, desc_b), dim=1)))
+        return semi, desc / torch.norm(desc, p=2, dim=1, keepdim=True), xb
 
 
 def _upsample2x(x: torch.Tensor) -> torch.Tensor:
@@ -120,6 +127,10 @@ class YOLOPoint(nn.Module):
 
     def forward(self, x: torch.Tensor) -> dict:
         return self.model(x)
+
+    def keypoints(self, x: torch.Tensor) -> dict:
+        """`semi` and `desc` as forward gives them, without the detector (the right image of a stereo pair)."""
+        return self.model.keypoints(x)
 
 
 def _init_like_yolov5(model: YOLOPoint) -> None:

@@ -80,13 +80,17 @@ class ChannelsLast(_NetworkWrapper):
     def forward(self, x: torch.Tensor) -> dict:
         return self.network(x.contiguous(memory_format=torch.channels_last))
 
+    def keypoints(self, x: torch.Tensor) -> dict:
+        return self.network.keypoints(x.contiguous(memory_format=torch.channels_last))
+
 
 class OnnxNetwork(_NetworkWrapper):
     """The BN-fused network exported to ONNX (dynamic batch, height and width) and run by ONNX Runtime on CPU.
 
     Returns torch tensors like the torch model; `objects` is (decoded, []) as Detect's raw maps are not
-    exported. The export is cached under `cache_dir` by a hash of the weights, so a restart skips it.
-    `network` (the fused torch copy) is kept for its attributes and parameters only; it is not run.
+    exported. `keypoints` runs a second graph cut from the first (`semi` and `desc` only, no detector). The
+    exports are cached under `cache_dir` by a hash of the weights, so a restart skips them. `network` (the
+    fused torch copy) is kept for its attributes and parameters only; it is not run.
     """
 
     def __init__(self, model: YOLOPoint, threads: int | None = None, cache_dir: str | os.PathLike | None = None):
@@ -104,33 +108,58 @@ class OnnxNetwork(_NetworkWrapper):
         # Idle ORT threads busy-wait by default: on a small CPU shared with DDS and OpenCV that steals the cores
         # the rest of the VO step needs.
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+
+        def session(path: Path):
+            return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
+
         try:
-            path = cached_onnx(self.network, Path(cache_dir) if cache_dir else default_cache_dir() / "onnx")
-            self.session = onnxruntime.InferenceSession(os.fspath(path), options,
-                                                        providers=["CPUExecutionProvider"])
+            full, keypoints = cached_onnx(self.network, Path(cache_dir) if cache_dir else default_cache_dir() / "onnx")
+            self.session, self.keypoint_session = session(full), session(keypoints)
         except OSError:  # no writable cache (e.g. a read-only home): export for this process only
             with tempfile.TemporaryDirectory() as tmp:
-                export_onnx(self.network, Path(tmp) / "yolopoint.onnx")
-                self.session = onnxruntime.InferenceSession(os.fspath(Path(tmp) / "yolopoint.onnx"), options,
-                                                            providers=["CPUExecutionProvider"])
+                full, keypoints = Path(tmp) / "yolopoint.onnx", Path(tmp) / "yolopoint_keypoints.onnx"
+                export_onnx(self.network, full)
+                cut_keypoint_graph(full, keypoints)
+                self.session, self.keypoint_session = session(full), session(keypoints)
 
     def forward(self, x: torch.Tensor) -> dict:
-        semi, desc, decoded = self.session.run(None, {"image": x.detach().cpu().float().numpy()})
+        semi, desc, decoded = self.session.run(None, {"image": _numpy_input(x)})
         return {"semi": torch.from_numpy(semi), "desc": torch.from_numpy(desc),
                 "objects": (torch.from_numpy(decoded), [])}
 
+    def keypoints(self, x: torch.Tensor) -> dict:
+        semi, desc = self.keypoint_session.run(None, {"image": _numpy_input(x)})
+        return {"semi": torch.from_numpy(semi), "desc": torch.from_numpy(desc)}
 
-def cached_onnx(model: YOLOPoint, cache_dir: Path) -> Path:
-    """The ONNX file of `model` in `cache_dir`, exported (atomically) when absent; named by a weights hash."""
+
+def _numpy_input(x: torch.Tensor):
+    return x.detach().cpu().float().numpy()
+
+
+def cached_onnx(model: YOLOPoint, cache_dir: Path) -> tuple[Path, Path]:
+    """The ONNX files of `model` in `cache_dir` (the whole network, and its keypoint graph), exported
+    (atomically) when absent; named by a weights hash."""
     digest = hashlib.sha256(f"{torch.__version__} opset {ONNX_OPSET} {model.variant}".encode())
     for name, tensor in model.state_dict().items():
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     target = cache_dir / f"yolopoint_{model.variant}_{digest.hexdigest()[:16]}.onnx"
+    keypoints = target.with_name(f"{target.stem}_keypoints.onnx")
     if not target.is_file():
         with atomic_path(target) as tmp:
             export_onnx(model, tmp)
-    return target
+    if not keypoints.is_file():
+        with atomic_path(keypoints) as tmp:
+            cut_keypoint_graph(target, tmp)
+    return target, keypoints
+
+
+def cut_keypoint_graph(source: str | os.PathLike, path: str | os.PathLike) -> None:
+    """Write the part of the exported network that `semi` and `desc` depend on: the backbone to stride 8 and
+    the keypoint and descriptor heads, without the detector's neck and head (~45 % of the whole network)."""
+    import onnx.utils
+
+    onnx.utils.extract_model(os.fspath(source), os.fspath(path), ["image"], ["semi", "desc"])
 
 
 class _OnnxOutputs(nn.Module):
