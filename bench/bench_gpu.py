@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
                 copy.deepcopy(model), KITTI_CLASSES, YoloPointConfig(fp16=fp16), device)
     rows = frontend_rows(frontends, pair, args.rounds, sync=sync)
     print_table(f"Whole frontend on {device.type} (post-processing on the device; ms; calls/s; vs ORB; keypoints)",
-                ("frontend", "input", "ms", "calls/s", "vs orb", "keypoints"), rows)
+                ("frontend", "input", "ms", "calls/s", "vs orb", "vs xfeat", "keypoints"), rows)
     s_stereo = [float(r[2]) for r in rows if r[0].startswith("yolopoint-s") and r[1] == "stereo"]
 
     # The VO iteration needs real matches (random weights give thousands of outlier keypoints and a RANSAC on

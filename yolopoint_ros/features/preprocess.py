@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from yolopoint_ros.errors import InputError
 from yolopoint_ros.features.yolopoint_config import RESIZE_MODES
@@ -95,25 +94,16 @@ def check_image(image: np.ndarray, encoding: str) -> None:
 def preprocess(image: np.ndarray, encoding: str = "bgr8", resize_mode: str = "crop",
                device: str | torch.device = "cpu") -> tuple[torch.Tensor, ImageTransform]:
     """One image -> (1×3×H'×W' float BGR in [0,1] on `device`, its ImageTransform). Mono is copied to 3 channels."""
-    check_image(image, encoding)
-    transform = plan_input(image.shape[0], image.shape[1], resize_mode)
-    if resize_mode == "crop":
-        (input_h, input_w), y0, x0 = transform.input_hw, transform.offset_y, transform.offset_x
-        image = image[y0:y0 + input_h, x0:x0 + input_w]
-    pixels = torch.from_numpy(np.ascontiguousarray(image)).to(device)  # uint8 travels: 4× less than float
-    pixels = pixels.view(pixels.shape[0], pixels.shape[1], -1).permute(2, 0, 1)
-    if encoding == "rgb8":
-        pixels = pixels.flip(0)
-    x = pixels.unsqueeze(0).float().div_(255.0).expand(1, 3, -1, -1)
-    if resize_mode == "pad":
-        pad_h, pad_w = transform.input_hw[0] - image.shape[0], transform.input_hw[1] - image.shape[1]
-        x = F.pad(x, (0, pad_w, 0, pad_h))
-    return x.contiguous(), transform
+    x, (transform,) = preprocess_batch([image], [encoding], resize_mode, device)
+    return x, transform
 
 
 def preprocess_batch(images: list[np.ndarray], encodings: list[str], resize_mode: str = "crop",
                      device: str | torch.device = "cpu") -> tuple[torch.Tensor, list[ImageTransform]]:
-    """Images of one size (a stereo pair) -> one B×3×H'×W' batch and one ImageTransform per image."""
+    """Images of one size (a stereo pair) -> one B×3×H'×W' batch and one ImageTransform per image.
+
+    Each image is written into the batch in one pass (uint8 in, float out: no intermediate copies).
+    """
     if not images:
         raise InputError("no images given: pass at least one image")
     if len(encodings) != len(images):
@@ -121,5 +111,18 @@ def preprocess_batch(images: list[np.ndarray], encodings: list[str], resize_mode
     shapes = {tuple(im.shape[:2]) for im in images if isinstance(im, np.ndarray)}
     if len(shapes) > 1:
         raise InputError(f"images of different sizes {sorted(shapes)} cannot share a batch: pass one size per call")
-    prepared = [preprocess(im, enc, resize_mode, device) for im, enc in zip(images, encodings, strict=True)]
-    return torch.cat([x for x, _ in prepared], dim=0), [transform for _, transform in prepared]
+    for image, encoding in zip(images, encodings, strict=True):
+        check_image(image, encoding)
+    transform = plan_input(images[0].shape[0], images[0].shape[1], resize_mode)
+    (input_h, input_w), y0, x0 = transform.input_hw, transform.offset_y, transform.offset_x
+    allocate = torch.zeros if resize_mode == "pad" else torch.empty  # pad mode: the padding stays 0
+    batch = allocate((len(images), 3, input_h, input_w), dtype=torch.float32, device=device)
+    for image, encoding, out in zip(images, encodings, batch, strict=True):
+        if resize_mode == "crop":
+            image = image[y0:y0 + input_h, x0:x0 + input_w]
+        pixels = torch.from_numpy(np.ascontiguousarray(image)).to(device)  # uint8 travels: 4× less than float
+        pixels = pixels.view(pixels.shape[0], pixels.shape[1], -1).permute(2, 0, 1)
+        if encoding == "rgb8":
+            pixels = pixels.flip(0)
+        torch.div(pixels.expand(3, -1, -1), 255.0, out=out[:, :pixels.shape[1], :pixels.shape[2]])
+    return batch, [transform] * len(images)
