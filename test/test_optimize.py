@@ -18,6 +18,7 @@ from yolopoint_ros.model.optimize import (
     default_backend,
     fuse_batchnorm,
     onnx_available,
+    openvino_available,
     prepare_network,
 )
 
@@ -114,16 +115,35 @@ def test_keypoint_part_of_every_backend_gives_the_whole_network_keypoints_and_de
     np.testing.assert_allclose(left_features.boxes, reference[0].boxes, atol=1e-3)
 
 
-def assert_same_features(reference, features):
+def assert_same_features(reference, features, keypoints_found=KEYPOINTS_FOUND, descriptor_cosine=DESCRIPTOR_COSINE):
     """Keypoints found again within KEYPOINT_PX, with the reference's descriptors (eager fp32 is the reference)."""
     assert len(reference) >= 20  # the model has enough peaks for the comparison to mean something
     distances = np.linalg.norm(reference.keypoints_px[:, None] - features.keypoints_px[None], axis=2)
     nearest = distances.argmin(axis=1)
     found = distances[np.arange(len(reference)), nearest] <= KEYPOINT_PX
-    assert found.mean() >= KEYPOINTS_FOUND
-    assert abs(len(features) - len(reference)) <= (1 - KEYPOINTS_FOUND) * len(reference)
+    assert found.mean() >= keypoints_found
+    assert abs(len(features) - len(reference)) <= (1 - keypoints_found) * len(reference)
     cosines = np.sum(reference.descriptors[found] * features.descriptors[nearest[found]], axis=1)
-    assert cosines.min() >= DESCRIPTOR_COSINE
+    assert cosines.min() >= descriptor_cosine
+
+
+@pytest.mark.skipif(not openvino_available(), reason="openvino/onnx not installed (the `openvino` extra)")
+def test_openvino_bf16_stays_near_the_eager_fp32_reference(model, frontends, image):
+    # bfloat16 keeps 8 mantissa bits: on the bundled model and KITTI-size frames 98 % of keypoints were found
+    # again within 0.5 px, descriptor cosines >= 0.9995, boxes within 0.4 px (bench/README.md).
+    try:
+        bf16 = YoloPointFrontend(model, KITTI_CLASSES, YoloPointConfig(backend="openvino_bf16"), device="cpu")
+    except ConfigError as error:
+        pytest.skip(str(error))  # a CPU without bfloat16 instructions
+    right = image[:, ::-1].copy()
+    reference = frontends["eager"].detect([image, right])
+    left_features, right_features = bf16.detect([image, right], boxes=[True, False])
+    assert_same_features(reference[0], left_features, keypoints_found=0.9, descriptor_cosine=0.99)
+    assert_same_features(reference[1], right_features, keypoints_found=0.9, descriptor_cosine=0.99)
+    x, _ = preprocess(image, "mono8")
+    with torch.inference_mode():
+        eager, other = frontends["eager"].model(x), bf16.model(x)
+    torch.testing.assert_close(other["objects"][0][..., :4], eager["objects"][0][..., :4], atol=2.0, rtol=0.02)
 
 
 def test_auto_backend_is_onnx_on_cpu_when_installed_else_fused(model):

@@ -17,7 +17,7 @@ from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 from yolopoint_ros.model import YOLOPoint, load_checkpoint
 from yolopoint_ros.model.checkpoint import IGNORED_CLASS
 from yolopoint_ros.model.device import resolve_device
-from yolopoint_ros.model.optimize import OnnxNetwork, prepare_network
+from yolopoint_ros.model.optimize import OnnxNetwork, OpenvinoNetwork, prepare_network
 
 
 @contextlib.contextmanager
@@ -59,10 +59,10 @@ class YoloPointFrontend:
         if self.half:
             model.half()
         self.model = prepare_network(model, self.config.backend, self.device)
-        # With ONNX Runtime running the network on its own threads, torch's OpenMP threads in the pre- and
+        # With ONNX Runtime (or OpenVINO) running the network on its own threads, torch's OpenMP threads in the pre- and
         # post-processing fight them for the cores: one stereo pair took 868 ms with 2 torch threads and
         # 115-174 ms with 1 on the loaded 2-core machine (bench/README.md).
-        self._torch_threads = 1 if isinstance(self.model, OnnxNetwork) else None
+        self._torch_threads = 1 if isinstance(self.model, (OnnxNetwork, OpenvinoNetwork)) else None
         kept = [i for i, n in enumerate(class_names) if n != IGNORED_CLASS]
         self.class_names: tuple[str, ...] = tuple(class_names[i] for i in kept)
         # Columns of the decoded predictions that NMS sees: box, objectness, then the kept classes only,

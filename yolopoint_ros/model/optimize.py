@@ -112,15 +112,7 @@ class OnnxNetwork(_NetworkWrapper):
         def session(path: Path):
             return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
 
-        try:
-            full, keypoints = cached_onnx(self.network, Path(cache_dir) if cache_dir else default_cache_dir() / "onnx")
-            self.session, self.keypoint_session = session(full), session(keypoints)
-        except OSError:  # no writable cache (e.g. a read-only home): export for this process only
-            with tempfile.TemporaryDirectory() as tmp:
-                full, keypoints = Path(tmp) / "yolopoint.onnx", Path(tmp) / "yolopoint_keypoints.onnx"
-                export_onnx(self.network, full)
-                cut_keypoint_graph(full, keypoints)
-                self.session, self.keypoint_session = session(full), session(keypoints)
+        self.session, self.keypoint_session = _load_onnx(self.network, cache_dir, session)
 
     def forward(self, x: torch.Tensor) -> dict:
         semi, desc, decoded = self.session.run(None, {"image": _numpy_input(x)})
@@ -132,8 +124,57 @@ class OnnxNetwork(_NetworkWrapper):
         return {"semi": torch.from_numpy(semi), "desc": torch.from_numpy(desc)}
 
 
+class OpenvinoNetwork(_NetworkWrapper):
+    """The same two ONNX graphs compiled by OpenVINO for the CPU with a bfloat16 inference precision hint: on a
+    CPU with AVX-512 BF16 or AMX the convolutions run in bfloat16 (accumulating in float32).
+
+    Not within test_optimize's fp32 tolerance (bfloat16 keeps 8 bits of mantissa): its effect on keypoints,
+    descriptors, boxes and VO accuracy is measured in bench/README.md; it is an option, never `auto`.
+    """
+
+    def __init__(self, model: YOLOPoint, threads: int | None = None, cache_dir: str | os.PathLike | None = None):
+        super().__init__()
+        if not openvino_available():
+            raise ConfigError("backend 'openvino_bf16' needs OpenVINO and onnx: pip install openvino onnx (the "
+                              "package's `openvino` extra), or use backend 'onnx'")
+        import openvino
+
+        core = openvino.Core()
+        if "BF16" not in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES"):
+            raise ConfigError("backend 'openvino_bf16' needs a CPU with bfloat16 instructions (AVX-512 BF16 or "
+                              "AMX), which this one lacks: use backend 'onnx'")
+        self.network = fuse_batchnorm(model).cpu().float()
+        # No pinning of threads to cores: on a small CPU shared with DDS and OpenCV a pinned thread waits.
+        config = {"INFERENCE_PRECISION_HINT": "bf16", "INFERENCE_NUM_THREADS": threads or torch.get_num_threads(),
+                  "PERFORMANCE_HINT": "LATENCY", "ENABLE_CPU_PINNING": False}
+        self.compiled, self.keypoint_compiled = _load_onnx(
+            self.network, cache_dir, lambda path: core.compile_model(os.fspath(path), "CPU", config))
+
+    def forward(self, x: torch.Tensor) -> dict:
+        out = self.compiled({"image": _numpy_input(x)})
+        semi, desc, decoded = (torch.from_numpy(out[self.compiled.output(name)]) for name in ONNX_OUTPUTS)
+        return {"semi": semi, "desc": desc, "objects": (decoded, [])}
+
+    def keypoints(self, x: torch.Tensor) -> dict:
+        out = self.keypoint_compiled({"image": _numpy_input(x)})
+        return {name: torch.from_numpy(out[self.keypoint_compiled.output(name)]) for name in ("semi", "desc")}
+
+
 def _numpy_input(x: torch.Tensor):
     return x.detach().cpu().float().numpy()
+
+
+def _load_onnx(network: YOLOPoint, cache_dir: str | os.PathLike | None, load):
+    """(load(whole network's ONNX file), load(its keypoint graph's)), from the cache (exported when absent)."""
+    try:
+        full, keypoints = cached_onnx(network, Path(cache_dir) if cache_dir else default_cache_dir() / "onnx")
+        return load(full), load(keypoints)
+    except OSError:  # no writable cache (e.g. a read-only home): export for this process only
+        with tempfile.TemporaryDirectory() as tmp:
+            full, keypoints = Path(tmp) / "yolopoint.onnx", Path(tmp) / "yolopoint_keypoints.onnx"
+            export_onnx(network, full)
+            cut_keypoint_graph(full, keypoints)
+            return load(full), load(keypoints)
 
 
 def cached_onnx(model: YOLOPoint, cache_dir: Path) -> tuple[Path, Path]:
@@ -195,6 +236,11 @@ def onnx_available() -> bool:
     return all(importlib.util.find_spec(name) is not None for name in ("onnxruntime", "onnx"))
 
 
+def openvino_available() -> bool:
+    """Whether OpenVINO and onnx are installed (the 'openvino_bf16' backend also needs a bfloat16 CPU)."""
+    return all(importlib.util.find_spec(name) is not None for name in ("openvino", "onnx"))
+
+
 def default_backend(device: torch.device) -> str:
     """The fastest correct backend measured (bench/README.md): onnx on CPU when installed, else fused."""
     return "onnx" if device.type == "cpu" and onnx_available() else "fused"
@@ -214,4 +260,8 @@ def prepare_network(model: YOLOPoint, backend: str, device: torch.device) -> nn.
         if device.type != "cpu":
             raise ConfigError(f"backend 'onnx' runs on the CPU only, but device is {device}: use backend 'fused'")
         return OnnxNetwork(model)
-    raise ConfigError(f"backend {backend!r} is unknown: use auto, eager, fused, channels_last or onnx")
+    if backend == "openvino_bf16":
+        if device.type != "cpu":
+            raise ConfigError(f"backend {backend!r} runs on the CPU only, but device is {device}: use backend 'fused'")
+        return OpenvinoNetwork(model)
+    raise ConfigError(f"backend {backend!r} is unknown: use auto, eager, fused, channels_last, onnx or openvino_bf16")
