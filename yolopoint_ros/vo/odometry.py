@@ -89,8 +89,8 @@ class VisualOdometry:
 
         start = time.perf_counter()
         images = [frame.left, frame.right] if stereo else [frame.left]
-        # Boxes from the left image only (the right one goes through the keypoint part of the network); _filter
-        # moves them to the right image by their objects' disparity.
+        # Boxes from the left image only: the right one needs keypoints for the stereo matches, and a right
+        # keypoint on an object can only be used by mismatching a static left one (see _filter).
         detected = self.frontend.detect(images, boxes=[True, False] if stereo else None)
         timings["frontend"] = _elapsed_ms(start)
 
@@ -156,10 +156,14 @@ class VisualOdometry:
         """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images."""
         source = self.config.box_source
         left_boxes = detected[0].boxes
+        right_boxes = detected[1].boxes if len(detected) > 1 else None
         class_names: tuple[str, ...] = tuple(self.frontend.class_names)
         if source == "gt":
+            # Labels exist for image_0 only; a right keypoint on an object can only survive by mismatching
+            # a static left keypoint, which the epipolar constraint and mutual NN make rare.
             no_labels = frame.gt_boxes is None
             left_boxes = np.zeros((0, 6), np.float32) if no_labels else np.asarray(frame.gt_boxes, np.float32)
+            right_boxes = left_boxes
             class_names = KITTI_CLASSES
         box_is_dynamic = dynamic_box_mask(left_boxes, class_names, self.config.dynamic_classes)
         if source == "none":
@@ -170,33 +174,11 @@ class VisualOdometry:
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right = None
         if len(detected) > 1:
-            # Labels exist for image_0 only: they filter the right image unmoved; a right keypoint on an object
-            # can only survive by mismatching a static left keypoint, which the epipolar constraint and mutual NN
-            # make rare. The model's boxes (from the left image) are moved by their objects' disparity.
-            right_boxes = left_boxes[box_is_dynamic]
-            if source == "model":
-                right_boxes = self._boxes_in_right(detected[0], detected[1], right_boxes)
-            right = detected[1].subset(~keypoints_in_boxes(detected[1].keypoints_px, right_boxes, margin))
+            right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
+            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
+            right = detected[1].subset(~drop_right)
         return _Filtered(detected[0].subset(~drop_left), right, detected[0].keypoints_px[drop_left],
                          left_boxes, box_is_dynamic)
-
-    def _boxes_in_right(self, left: Features, right: Features, boxes: np.ndarray) -> np.ndarray:
-        """The left image's boxes moved to where their objects are in the right image: shifted left by the
-        median disparity of the stereo matches of the left keypoints inside each (unmoved without any)."""
-        margin = self.config.box_margin_px
-        inside = np.stack([keypoints_in_boxes(left.keypoints_px, box[None], margin) for box in boxes], axis=1) \
-            if len(boxes) else np.zeros((len(left), 0), bool)
-        on_objects = np.flatnonzero(inside.any(axis=1))
-        moved = boxes.copy()
-        if len(on_objects) == 0 or len(right) == 0:
-            return moved
-        ours, theirs = self._rectified(left.subset(on_objects), 0), self._rectified(right, 1)
-        pairs = self._match(ours, theirs, stereo_candidates(ours.keypoints_px, theirs.keypoints_px, self.config))
-        disparity = ours.keypoints_px[pairs.index_a, 0] - theirs.keypoints_px[pairs.index_b, 0]
-        for k, in_box in enumerate(inside[on_objects[pairs.index_a]].T):
-            if in_box.any():
-                moved[k, [0, 2]] -= np.median(disparity[in_box])
-        return moved
 
     def _rectified(self, features: Features, side: int) -> Features:
         """Features with their keypoints moved into the rectified camera (the same object for rectified images)."""
