@@ -89,9 +89,7 @@ class VisualOdometry:
 
         start = time.perf_counter()
         images = [frame.left, frame.right] if stereo else [frame.left]
-        # Boxes from the left image only: the right one needs keypoints for the stereo matches, and a right
-        # keypoint on an object can only be used by mismatching a static left one (see _filter).
-        detected = self.frontend.detect(images, boxes=[True, False] if stereo else None)
+        detected = self.frontend.detect(images, boxes=[True, self.config.stereo_right_boxes] if stereo else None)
         timings["frontend"] = _elapsed_ms(start)
 
         start = time.perf_counter()
