@@ -20,9 +20,11 @@ from bench_frontend import benchmark_model, machine_description, peak_rss_mb, pr
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.classical import OrbFrontend, SiftFrontend
 from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
+from yolopoint_ros.model.optimize import openvino_available
 from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
@@ -38,11 +40,14 @@ def make_sequence(root: str, frames: int, seed: int = 1) -> KittiSequence:
     return KittiSequence(f"{root}/sequences/00")
 
 
-def step_rows(frontends: dict[str, object], sequence: KittiSequence, mode: str) -> list[tuple]:
-    """One row per frontend: median ms per stage and in total, frames/s from the mean, and medians of counts."""
+def step_rows(frontends: dict[str, object], sequence: KittiSequence, mode: str,
+              settings: dict[str, dict] | None = None) -> list[tuple]:
+    """One row per frontend: median ms per stage and in total, frames/s from the mean, and medians of counts.
+    settings: VOConfig fields per frontend name (e.g. stereo_right_boxes=False)."""
     stereo = mode == "stereo"
     frames = [kitti_frame(sequence, i, stereo) for i in range(len(sequence))]
-    pipelines = {name: VisualOdometry(fe, sequence.camera, VOConfig(mode=mode)) for name, fe in frontends.items()}
+    pipelines = {name: VisualOdometry(fe, sequence.camera, VOConfig(mode=mode, **(settings or {}).get(name, {})))
+                 for name, fe in frontends.items()}
     results: dict[str, list] = {name: [] for name in pipelines}
     for frame in frames:
         for name, vo in pipelines.items():
@@ -78,7 +83,20 @@ def main(argv: list[str] | None = None) -> int:
             frontends[f"yolopoint-{variant}"] = (
                 make_frontend("yolopoint", device=args.device) if variant == "n"
                 else YoloPointFrontend(benchmark_model(variant, first), KITTI_CLASSES, device=args.device))
-        rows = [row for mode in args.modes for row in step_rows(frontends, sequence, mode)]
+        # The bundled N's options: the right image without boxes (stereo_right_boxes false; the same frontend,
+        # so only stereo rows differ), and the bfloat16 OpenVINO backend where the CPU and runtime have it.
+        settings = {"yolopoint-n right: keypoints only": {"stereo_right_boxes": False}}
+        if "n" in args.variants and args.device == "cpu":
+            frontends["yolopoint-n right: keypoints only"] = frontends["yolopoint-n"]
+            if openvino_available():
+                try:
+                    frontends["yolopoint-n openvino_bf16"] = make_frontend(
+                        "yolopoint", yolopoint_settings={"backend": "openvino_bf16"})
+                except ConfigError as error:
+                    print(f"no openvino_bf16 row: {error}")
+        rows = [row for mode in args.modes
+                for row in step_rows({name: fe for name, fe in frontends.items()
+                                      if mode == "stereo" or name not in settings}, sequence, mode, settings)]
     print_table(f"VO step on kitti_synth ({args.frames} frames, 1241x376; ms medians over frames 1..; frames/s "
                 "from the mean total; time vs ORB; YOLOPoint: default backend, N bundled, others random weights)",
                 ("frontend", "mode", *(f"{s} ms" for s in STAGES), "total ms", "frames/s", "vs orb",
