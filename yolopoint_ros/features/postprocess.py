@@ -87,9 +87,27 @@ def greedy_nms(heatmap: torch.Tensor, index: torch.Tensor, scores: torch.Tensor,
     kept = torch.zeros(heatmap.numel(), dtype=torch.bool, device=heatmap.device)
     kept[index[keep]] = True
     unresolved = ~square_max(kept.view(heatmap.shape), radius).view(-1)[index]
-    if unresolved.any():
+    count = int(unresolved.sum())
+    if count > heatmap.numel() // 64:  # a dense map (e.g. threshold 0): the rounds are cheaper on the map
+        return _settle_on_map(heatmap, index, scores, kept.view(heatmap.shape), radius)
+    if count:
         keep[unresolved] = _settle(index[unresolved], scores[unresolved], heatmap.shape, radius)
     return keep
+
+
+def _settle_on_map(heatmap: torch.Tensor, index: torch.Tensor, scores: torch.Tensor, keep: torch.Tensor,
+                   radius: int) -> torch.Tensor:
+    """The rounds after the first on the whole map (what `_settle` does on the list), for dense candidates."""
+    candidates = torch.zeros(heatmap.numel(), dtype=heatmap.dtype, device=heatmap.device)
+    candidates[index] = scores
+    candidates = candidates.view(heatmap.shape)
+    while True:
+        suppressed = square_max(keep, radius)
+        free = candidates.masked_fill(suppressed, float("-inf"))
+        new_keep = keep | ((free == square_max(free, radius)) & ~suppressed & (candidates > 0))
+        if torch.equal(new_keep, keep):
+            return keep.view(-1)[index]
+        keep = new_keep
 
 
 def _settle(index: torch.Tensor, values: torch.Tensor, shape: torch.Size, radius: int) -> torch.Tensor:
