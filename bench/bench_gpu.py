@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import tempfile
 
 import torch
 from bench_frontend import (
+    RANDOM_NET,
     benchmark_model,
     frontend_rows,
     joint_rows,
@@ -30,7 +32,6 @@ from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.features.classical import OrbFrontend, SiftFrontend
 from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
-from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 
 TARGET_S_STEREO_MS = 5.0  # the S frontend on a stereo pair
 TARGET_VO_ITERATION_MS = 15.0  # one full stereo VO iteration
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     for variant, model in models.items():
         for fp16 in (False, True):
             frontends[f"yolopoint-{variant} {'fp16' if fp16 else 'fp32'}"] = YoloPointFrontend(
-                copy.deepcopy(model), KITTI_CLASSES, YoloPointConfig(fp16=fp16), device)
+                copy.deepcopy(model), KITTI_CLASSES, dataclasses.replace(RANDOM_NET, fp16=fp16), device)
     rows = frontend_rows(frontends, pair, args.rounds, sync=sync)
     print_table(f"Whole frontend on {device.type} (post-processing on the device; ms; calls/s; vs ORB; keypoints)",
                 ("frontend", "input", "ms", "calls/s", "vs orb", "vs xfeat", "keypoints"), rows)

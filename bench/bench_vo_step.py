@@ -16,7 +16,7 @@ import tempfile
 from collections import Counter
 
 import numpy as np
-from bench_frontend import benchmark_model, machine_description, peak_rss_mb, print_table
+from bench_frontend import RANDOM_NET, benchmark_model, machine_description, peak_rss_mb, print_table
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         for variant in args.variants:
             frontends[f"yolopoint-{variant}"] = (
                 make_frontend("yolopoint", device=args.device) if variant == "n"
-                else YoloPointFrontend(benchmark_model(variant, first), KITTI_CLASSES, device=args.device))
+                else YoloPointFrontend(benchmark_model(variant, first), KITTI_CLASSES, RANDOM_NET, device=args.device))
         # The bundled N's options: the right image without boxes (stereo_right_boxes false; the same frontend,
         # so only stereo rows differ), and the bfloat16 OpenVINO backend where the CPU and runtime have it.
         settings = {"yolopoint-n right: keypoints only": {"stereo_right_boxes": False}}
