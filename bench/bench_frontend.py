@@ -166,9 +166,10 @@ def _batch(images: tuple[np.ndarray, ...], device: torch.device, half: bool) -> 
 def frontend_rows(frontends: dict[str, object], pair: tuple[np.ndarray, np.ndarray], rounds: int,
                   sync: Callable[[], None] | None = None) -> list[tuple]:
     """Whole frontends (image -> Features) on a mono image and a stereo pair, as ratios to ORB and XFeat of the
-    same run. The pair is called as the stereo VO step calls it: boxes for the left image only."""
+    same run; 'stereo, right keypoints' is the pair as the VO step calls it with stereo_right_boxes false."""
     rows = []
-    for images, boxes, label in (([pair[0]], None, "mono"), (list(pair), [True, False], "stereo")):
+    for images, boxes, label in (([pair[0]], None, "mono"), (list(pair), None, "stereo"),
+                                 (list(pair), [True, False], "stereo, right keypoints")):
         counts = {name: [len(f) for f in fe.detect(images, boxes)] for name, fe in frontends.items()}
         medians = interleaved_medians({name: (lambda fe=fe, im=images, b=boxes: fe.detect(im, b))
                                        for name, fe in frontends.items()},
