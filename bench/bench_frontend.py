@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.base import Features
 from yolopoint_ros.features.classical import OrbFrontend, SiftFrontend, to_gray
 from yolopoint_ros.features.factory import make_frontend
@@ -34,7 +35,13 @@ from yolopoint_ros.features.yolopoint import YoloPointFrontend
 from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 from yolopoint_ros.model import YOLOPoint, build_model
 from yolopoint_ros.model.network import _upsample2x
-from yolopoint_ros.model.optimize import default_backend, fuse_batchnorm, onnx_available, prepare_network
+from yolopoint_ros.model.optimize import (
+    default_backend,
+    fuse_batchnorm,
+    onnx_available,
+    openvino_available,
+    prepare_network,
+)
 
 KITTI_W, KITTI_H = 1241, 376
 CANDIDATE_FRACTION = 0.005  # heatmap pixels above the detection threshold, as with trained weights on KITTI
@@ -299,6 +306,12 @@ def main(argv: list[str] | None = None) -> int:
             frontends[label] = (make_frontend("yolopoint", yolopoint_settings={"backend": backend}) if variant == "n"
                                 else YoloPointFrontend(copy.deepcopy(model), KITTI_CLASSES,
                                                        dataclasses.replace(RANDOM_NET, backend=backend), device))
+    if "n" in models and openvino_available():
+        try:
+            frontends["yolopoint-n openvino_bf16"] = make_frontend("yolopoint",
+                                                                   yolopoint_settings={"backend": "openvino_bf16"})
+        except ConfigError as error:
+            print(f"no openvino_bf16 row: {error}")
     print_table("Whole frontend, image -> Features (ms per call; calls/s; time vs ORB and vs XFeat; keypoints per "
                 "image)", ("frontend", "input", "ms", "calls/s", "vs orb", "vs xfeat", "keypoints"),
                 frontend_rows(frontends, pair, args.rounds))
