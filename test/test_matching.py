@@ -6,6 +6,7 @@ import pytest
 from yolopoint_ros.features.base import Features
 from yolopoint_ros.vo.matching import (
     Matches,
+    binary_mutual_nearest,
     hamming_distances,
     l2_distances,
     match_features,
@@ -144,3 +145,20 @@ def test_track_ids_are_inherited_through_matches_and_fresh_otherwise():
     second = assigner.assign(5, first, matches)
     assert second.tolist() == [2, 4, 5, 0, 6]
     assert second.dtype == np.int32
+
+
+@pytest.mark.parametrize("ratio", [0.0, 0.8])
+def test_binary_mutual_nearest_gives_the_dense_matrix_matches_ties_included(ratio):
+    rng = np.random.default_rng(7)
+    matched = 0
+    for rows, columns, values in ((1, 1, 256), (1, 4, 256), (4, 1, 256), (120, 90, 256), (150, 160, 3)):
+        a = rng.integers(0, values, (rows, 32), dtype=np.uint8)  # values 3: few distinct rows, many ties
+        b = rng.integers(0, values, (columns, 32), dtype=np.uint8)
+        for limit in (40, 256):
+            dense = mutual_nearest_neighbours(hamming_distances(a, b), limit, ratio)
+            fast = binary_mutual_nearest(a, b, limit, ratio)
+            matched += len(dense)
+            np.testing.assert_array_equal(fast.index_a, dense.index_a)
+            np.testing.assert_array_equal(fast.index_b, dense.index_b)
+            np.testing.assert_array_equal(fast.distances, dense.distances)
+    assert matched >= 10  # the comparison had matches to compare (16 with the ratio test, more without)

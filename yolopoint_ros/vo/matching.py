@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from yolopoint_ros.features.base import Features
@@ -61,6 +62,25 @@ def mutual_nearest_neighbours(distances: np.ndarray, max_distance: float, ratio:
     if ratio > 0.0 and num_b >= 2:
         second = np.partition(distances, 1, axis=1)[:, 1]
         keep &= best < ratio * second
+    return Matches(rows[keep].astype(np.int64), best_b[keep].astype(np.int64), best[keep].astype(np.float32))
+
+
+def binary_mutual_nearest(desc_a: np.ndarray, desc_b: np.ndarray, max_distance: float, ratio: float = 0.0) -> Matches:
+    """mutual_nearest_neighbours on the Hamming distances of packed uint8 rows, the same matches: OpenCV's
+    popcount gives each row's two nearest and each column's nearest (ties to the lower index, as argmin), about
+    half the time of the dense matrix for 2000 ORB descriptors (bench/README.md)."""
+    def nearest(query: np.ndarray, train: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        return cv2.batchDistance(np.ascontiguousarray(query, np.uint8), np.ascontiguousarray(train, np.uint8),
+                                 cv2.CV_32S, normType=cv2.NORM_HAMMING, K=k, update=0, crosscheck=False)
+
+    k = 2 if len(desc_b) >= 2 else 1
+    row_distances, row_nearest = nearest(desc_a, desc_b, k)
+    _, column_nearest = nearest(desc_b, desc_a, 1)
+    best_b, best, best_a = row_nearest[:, 0], row_distances[:, 0], column_nearest[:, 0]
+    rows = np.arange(len(desc_a))
+    keep = (best_a[best_b] == rows) & (best <= max_distance)
+    if ratio > 0.0 and k == 2:
+        keep &= best < ratio * row_distances[:, 1]
     return Matches(rows[keep].astype(np.int64), best_b[keep].astype(np.int64), best[keep].astype(np.float32))
 
 
@@ -124,6 +144,8 @@ def match_features(features_a: Features, features_b: Features, max_l2_distance: 
     if len(features_a) == 0 or len(features_b) == 0:
         return Matches.empty()
     max_distance = max_hamming_distance if features_a.binary else max_l2_distance
+    if candidates is None and features_a.binary and features_b.binary:
+        return binary_mutual_nearest(features_a.descriptors, features_b.descriptors, max_distance, ratio)
     if candidates is None:
         return mutual_nearest_neighbours(descriptor_distances(features_a, features_b), max_distance, ratio)
     index_a, index_b = candidates
