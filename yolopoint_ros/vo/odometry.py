@@ -96,7 +96,7 @@ class VisualOdometry:
 
         start = time.perf_counter()
         images = [frame.left, frame.right] if stereo else [frame.left]
-        detected = self.frontend.detect(images)
+        detected = self.frontend.detect(images, boxes=[True, self.config.stereo_right_boxes] if stereo else None)
         timings["frontend"] = _elapsed_ms(start)
 
         start = time.perf_counter()
