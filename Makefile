@@ -22,7 +22,7 @@ $(STAMP): setup.py setup.cfg package.xml $(INTERFACE_FILES)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install --quiet -e ".[$(ROS_EXTRAS)onnx,test]"
+	$(BIN)/python -m pip install --quiet -e ".[$(ROS_EXTRAS)onnx,openvino,test]"
 	$(BIN)/python -m yolopoint_ros.interfaces.build
 	touch $(STAMP)
 
