@@ -128,9 +128,9 @@ def _run(case: Case, corpus: dict[str, str], shared: Path, index: int) -> Outcom
 @pytest.fixture(scope="module")
 def outcomes(request) -> dict[str, Outcome]:
     """The outcome of every selected case, run WORKERS at a time."""
-    selected = [item.callspec.params["case"] for item in request.session.items
-                if getattr(item, "callspec", None) and "case" in item.callspec.params
-                and not (item.callspec.params["case"].file_modes and _file_modes_skip())]
+    selected = [case for item in request.session.items
+                if isinstance(case := getattr(item, "callspec", None) and item.callspec.params.get("case"), Case)
+                and not (case.file_modes and _file_modes_skip())]
     shared = Path(tempfile.mkdtemp(prefix="bad_input_"))
     (shared / "cases").mkdir()
     corpus = build_corpus(shared / "corpus")
