@@ -14,7 +14,7 @@ from yolopoint_ros.features.base import Features
 from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.matching import Matches, match_features, mutual_nearest_pairs, pair_distances
-from yolopoint_ros.vo.motion import estimate_pnp
+from yolopoint_ros.vo.motion import MotionEstimate, estimate_pnp
 from yolopoint_ros.vo.stereo import expand_runs
 from yolopoint_ros.vo.two_view import check_points, initialize_two_view, normalized, triangulate
 from yolopoint_ros.vo.types import TrackingState
@@ -23,6 +23,9 @@ from yolopoint_ros.vo.types import TrackingState
 # reprojection thresholds of its projection.
 _UNSEEN_FRAMES = 5
 _SEARCH_RADIUS_PX_PER_THRESHOLD = 2.0
+# The two-view motion of a step is taken when it reprojects at least this share of the map points that PnP's
+# pose reprojects (measured on urban seed 0: the ambiguous two-view motions, 2-5 deg off, reach under 0.4).
+_TWO_VIEW_MAP_SUPPORT = 0.5
 
 
 @dataclass(frozen=True)
@@ -149,7 +152,7 @@ class MonoMap:
         if len(known) >= self.config.lost_inliers:
             T_prev_map = invert_transform(self._T_map_cam)
             points_prev = tracks.points[known] @ T_prev_map[:3, :3].T + T_prev_map[:3, 3]
-            estimate = estimate_pnp(points_prev, features.keypoints_px[known], self.camera, self.config)
+            estimate = self._estimate_step(features, temporal, points_prev, features.keypoints_px[known])
         if estimate is None or estimate.num_inliers < self.config.lost_inliers:
             return self._lose(features, track_ids)
         T_map_cur = self._T_map_cam @ estimate.T_prev_cam
@@ -163,6 +166,59 @@ class MonoMap:
         self._triangulate(tracks, x_cur, P_cur)
         state = TrackingState.OK if estimate.num_inliers >= self.config.min_inliers else TrackingState.WEAK
         return self._advance(state, T_map_cur, inliers, tracks, features, track_ids, False)
+
+    def _estimate_step(self, features: Features, temporal: Matches, points_prev: np.ndarray,
+                       keypoints_px: np.ndarray) -> MotionEstimate | None:
+        """The step from the previous frame: PnP against the map points (N×3 in the previous camera frame, seen
+        at keypoints_px), or the two-view motion of the last two frames where their parallax fixes it and the map
+        agrees with it. On a fast forward motion the parallax of the frame pair fixes the motion better than
+        the map's short-baseline depths do; a motion that fits the matches but not the depths (an epipolar
+        ambiguity on a one-sided scene) reprojects few map points, and PnP is kept."""
+        pnp = estimate_pnp(points_prev, keypoints_px, self.camera, self.config)
+        two_view = self._two_view_step(features, temporal, points_prev, keypoints_px)
+        if two_view is not None and (pnp is None or two_view.num_inliers >= _TWO_VIEW_MAP_SUPPORT * pnp.num_inliers):
+            return two_view
+        return pnp
+
+    def _two_view_step(self, features: Features, temporal: Matches, points_prev: np.ndarray,
+                       keypoints_px: np.ndarray) -> MotionEstimate | None:
+        """The step's motion from the two-view geometry of the last two frames (when their parallax fixes
+        it), its length from the map points: the one scale that reprojects most of them within the threshold."""
+        assert self._previous is not None
+        previous = self._previous[0]
+        found = initialize_two_view(previous.keypoints_px[temporal.index_a], features.keypoints_px[temporal.index_b],
+                                    self.camera, self.config)
+        if found is None:
+            return None
+        T_cur_prev = invert_transform(found.T_ref_cur)
+        R, t = T_cur_prev[:3, :3], T_cur_prev[:3, 3]
+        rotated = points_prev @ R.T
+        x = normalized(keypoints_px, self.camera)
+        # rotated + s t projects onto x: s (t_xy - x t_z) = x z - rotated_xy, per point.
+        a = t[:2] - x * t[2]
+        b = x * rotated[:, 2:] - rotated[:, :2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            candidates = np.sum(a * b, axis=1) / np.sum(a * a, axis=1)
+        candidates = candidates[np.isfinite(candidates) & (candidates > 0)]
+        if not len(candidates):
+            return None
+
+        def inliers_of(scale: np.ndarray) -> np.ndarray:
+            moved = rotated[None] + scale[:, None, None] * t
+            with np.errstate(divide="ignore", invalid="ignore"):
+                error = np.linalg.norm(moved[..., :2] / moved[..., 2:] - x[None], axis=2) * self.camera.fx
+            return (error <= self.config.pnp_reprojection_px) & (moved[..., 2] > 0)
+
+        best = float(candidates[np.argmax(inliers_of(candidates).sum(axis=1))])
+        inliers = np.flatnonzero(inliers_of(np.array([best]))[0])
+        if len(inliers) < self.config.lost_inliers:
+            return None
+        # The least-squares scale of those points, and the points it reprojects.
+        scale = float(np.sum(a[inliers] * b[inliers]) / np.sum(a[inliers] * a[inliers]))
+        inliers = np.flatnonzero(inliers_of(np.array([scale]))[0])
+        T_prev_cur = found.T_ref_cur.copy()
+        T_prev_cur[:3, 3] *= scale
+        return MotionEstimate(T_prev_cur, inliers.astype(np.int64))
 
     def _unseen_points(self, temporal: Matches) -> _Unseen | None:
         """The previous frame's map points that the current frame did not match, added to the unseen ones."""
