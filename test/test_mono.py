@@ -1,6 +1,6 @@
-"""Mono VO with one scale on short synthetic drives: the scale holds over 60 frames of `urban` (full size, the
-bundled YOLOPoint-N), a standstill or a pure rotation at the start initialises no motion (620×188, ORB), and
-a black frame gives LOST, a re-initialisation and a reported scale restart, never NaN."""
+"""Mono VO with one scale on short synthetic drives: the scale holds over 60 frames of `urban` and of `highway`
+(full size, the bundled YOLOPoint-N), a standstill or a pure rotation at the start initialises no motion (620×188,
+ORB), and a black frame gives LOST, a re-initialisation and a reported scale restart, never NaN."""
 
 import numpy as np
 import pytest
@@ -39,6 +39,11 @@ def step_lengths(poses: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
 
 
+def window_scale_ratios(estimated: np.ndarray, true: np.ndarray, first: int) -> list[float]:
+    """The ratio of estimated to true path length over 10-frame windows after the initialisation at `first`."""
+    return [estimated[k:k + 10].sum() / true[k:k + 10].sum() for k in range(first + 1, len(true) - 9, 5)]
+
+
 @pytest.fixture(scope="module")
 def urban(tmp_path_factory) -> KittiSequence:
     """60 frames of urban seed 1 at KITTI size (half size with ORB drifts 40–150 % in scale: see README)."""
@@ -58,11 +63,24 @@ def test_the_scale_of_mono_steps_stays_within_ten_percent_over_sixty_frames_of_u
     assert first <= 5 and tracked == list(range(first, len(results)))
     estimated = step_lengths(np.array([r.T_world_cam for r in results]))
     true = step_lengths(urban.poses)
-    # The ratio of estimated to true path length over 10-frame windows after the initialisation.
-    ratios = [estimated[k:k + 10].sum() / true[k:k + 10].sum() for k in range(first + 1, len(true) - 9, 5)]
+    ratios = window_scale_ratios(estimated, true, first)
     # measured: ratios 1.39–1.43, a spread of 2.4 % (seed 2: 3.6 %)
     assert (max(ratios) - min(ratios)) / np.median(ratios) < 0.10
     assert not any(r.scale_restarted for r in results)
+
+
+def test_the_scale_of_mono_steps_holds_at_highway_speed(tmp_path, yolopoint):
+    # 2.5 m per frame: the map's depths come from short baselines, the frame pair's parallax fixes the motion.
+    highway = render(tmp_path, "highway", 3, 60, size=(1241, 376))
+    results = run_mono(highway, yolopoint)
+    assert all(np.all(np.isfinite(r.T_world_cam)) for r in results)
+    tracked = [i for i, r in enumerate(results) if r.state in TRACKED]
+    first = tracked[0]
+    assert first <= 5 and tracked == list(range(first, len(results)))
+    ratios = window_scale_ratios(step_lengths(np.array([r.T_world_cam for r in results])),
+                                 step_lengths(highway.poses), first)
+    # measured: a spread of 23 % (PnP against the map alone: 76 %, its scale jumping up by 70 % at the end)
+    assert (max(ratios) - min(ratios)) / np.median(ratios) < 0.35
 
 
 def start_then_drive(start: np.ndarray, frames: int, step_m: float = 0.8) -> np.ndarray:
