@@ -1,5 +1,6 @@
-"""Mono VO with one scale: a two-view initialisation, then PnP against the tracked keypoints' triangulated
-points, new points from tracks with enough parallax; re-initialisation (a scale restart) after a loss."""
+"""Mono VO with one scale: a two-view initialisation, then each step by PnP against the tracked keypoints'
+triangulated points or by the last two frames' two-view motion scaled to them, new points from tracks with enough
+parallax; re-initialisation (a scale restart) after a loss."""
 
 from __future__ import annotations
 
