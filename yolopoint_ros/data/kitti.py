@@ -82,7 +82,7 @@ def read_times(path: str | os.PathLike) -> np.ndarray:
     path = Path(path)
     what = "a KITTI times.txt (one timestamp in seconds per line)"
     times = [finite_numbers(line.split(), f"{path}:{line_no}", 1, "seconds, one per line")[0]
-             for line_no, line in numbered_lines(path, what) if line.strip()]
+             for line_no, line in numbered_lines(path, what)]
     return np.asarray(times, dtype=np.float64)
 
 
@@ -112,8 +112,6 @@ def read_labels(path: str | os.PathLike) -> list[ObjectLabel]:
     for line_no, line in numbered_lines(path, f"a label file, one line per object: {LABEL_FORMAT} "
                                               "(every frame needs one; an empty file = no objects)"):
         fields = line.split()
-        if not fields:
-            continue
         where = f"{path}:{line_no}"
         if len(fields) != 7:
             raise DatasetError(f"{where}: {len(fields)} values, expected 7: {LABEL_FORMAT}")

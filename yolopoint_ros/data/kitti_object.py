@@ -29,8 +29,6 @@ def read_object_labels(path: str | os.PathLike) -> np.ndarray:
     rows = []
     for line_no, line in numbered_lines(path, "a KITTI object label file (15 fields per line)"):
         fields = line.split()
-        if not fields:
-            continue
         where = f"{path}:{line_no}"
         if len(fields) not in (15, 16):
             raise DatasetError(f"{where}: {len(fields)} fields; KITTI object labels have 15 ('type truncated "

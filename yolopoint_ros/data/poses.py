@@ -19,7 +19,7 @@ def read_poses(path: str | os.PathLike) -> np.ndarray:
     """Read a KITTI poses file into N×4×4 T_world_cam; raises DatasetError naming the file and line."""
     path = Path(path)
     rows = [finite_numbers(line.split(), f"{path}:{line_no}", 12, POSES_FORMAT)
-            for line_no, line in numbered_lines(path, f"a KITTI poses file ({POSES_FORMAT})") if line.strip()]
+            for line_no, line in numbered_lines(path, f"a KITTI poses file ({POSES_FORMAT})")]
     if not rows:
         raise DatasetError(f"{path}: no poses in the file; expected a KITTI poses file ({POSES_FORMAT})")
     poses = np.tile(np.eye(4), (len(rows), 1, 1))

@@ -11,7 +11,8 @@ from yolopoint_ros.errors import DatasetError
 
 
 def numbered_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
-    """(line number, line) of a UTF-8 text file; DatasetError when it is missing, a folder, unreadable or binary.
+    """(line number, line) of each non-blank line of a UTF-8 text file; DatasetError when it is missing, a
+    folder, unreadable or binary.
 
     `what` says what the file holds, e.g. "a KITTI poses file (12 numbers per line)"; it ends each message.
     """
@@ -29,7 +30,7 @@ def numbered_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
         line_no = data.count(b"\n", 0, exc.start) + 1
         raise DatasetError(f"{path}:{line_no}: not a text file (byte 0x{data[exc.start]:02x} is not UTF-8); "
                            f"expected {what}") from exc
-    return enumerate(text.splitlines(), start=1)
+    return ((line_no, line) for line_no, line in enumerate(text.splitlines(), start=1) if line.strip())
 
 
 def finite_numbers(fields: Sequence[str], where: str, count: int, what: str) -> list[float]:

@@ -90,7 +90,7 @@ def load_sequence(folder: str | os.PathLike) -> HPatchesSequence:
     for k in range(2, IMAGES_PER_SEQUENCE + 1):
         path = folder / f"H_1_{k}"
         rows = [finite_numbers(line.split(), f"{path}:{line_no}", 3, "a row of the 3×3 homography")
-                for line_no, line in numbered_lines(path, HOMOGRAPHY_FORMAT) if line.strip()]
+                for line_no, line in numbered_lines(path, HOMOGRAPHY_FORMAT)]
         H = np.array(rows, dtype=np.float64)
         if H.shape != (3, 3) or abs(np.linalg.det(H)) < 1e-12:
             raise DatasetError(f"{path}: {len(rows)} rows, or not invertible; expected {HOMOGRAPHY_FORMAT}")

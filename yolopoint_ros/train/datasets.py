@@ -132,8 +132,6 @@ def read_yolo_labels(path: Path, width: int, height: int, num_classes: int) -> n
     rows = []
     for line_no, line in numbered_lines(path, "a YOLO label file: lines 'class cx cy w h' (normalised)"):
         fields = line.split()
-        if not fields:
-            continue
         where = f"{path}:{line_no}"
         cx, cy, w, h = finite_numbers(fields[1:], where, 4, "'class cx cy w h' (normalised)")
         if not fields[0].isdigit() or not 0 <= int(fields[0]) < num_classes:
