@@ -100,18 +100,19 @@ yolopoint_vo:
     reference_inliers: 200
     # variance factor of a LOST step (whose sigmas are the guessed step's length and angle on top of a one-inlier step's)
     lost_covariance_scale: 1.0
-    # Settings of the yolopoint frontend (official weights were tuned with detection_threshold 0.12, nms_radius 8)
+    # Settings of the yolopoint frontend. -1 = from the weights (detection_threshold, nms_radius, conf_thres_box):
+    # the values the checkpoint carries (the bundled model: 0.005, 4, 0.4), else the official 0.12, 8, 0.4
     yolopoint:
-      # keypoint heatmap probability to keep a point
-      detection_threshold: 0.005
-      # keypoint NMS radius (px)
-      nms_radius: 4
+      # keypoint heatmap probability to keep a point; -1 = from the weights
+      detection_threshold: -1.0
+      # keypoint NMS radius (px); -1 = from the weights
+      nms_radius: -1
       # points this close to the border are dropped (px)
       remove_borders: 4
       # best points kept per image; -1 keeps all
       max_keypoints: -1
-      # objectness x class score to keep a box
-      conf_thres_box: 0.4
+      # objectness x class score to keep a box; -1 = from the weights
+      conf_thres_box: -1.0
       # box NMS IoU threshold
       iou_thres_box: 0.45
       # box NMS across classes

@@ -8,6 +8,7 @@ import threading
 import numpy as np
 import pytest
 import torch
+from official_checkpoint import write_official_checkpoint
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import CheckpointError
@@ -58,14 +59,13 @@ def test_official_style_file_with_dontcare_and_training_state(tmp_path, model_n)
     torch.manual_seed(2)
     model = build_model("n", 8)
     names = [*KITTI_CLASSES, "DontCare"]
-    path = tmp_path / "YOLOPointN_kitti.pth.tar"
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
-    torch.save({"model_state_dict": model.state_dict(), "names": names, "version": "n",
-                "model_name": "YOLOPoint", "config": {"model": {"version": "n"}, "names": names},
-                "epoch": 69, "optimizer_state_dict": optimizer.state_dict(),
-                "fitness": np.float64(0.61)}, path)  # numpy scalars occur in official metrics
+    path = write_official_checkpoint(tmp_path / "YOLOPointN_kitti.pth.tar", model, names, epoch=69,
+                                     optimizer_state_dict=optimizer.state_dict(),
+                                     fitness=np.float64(0.61))  # numpy scalars occur in official metrics
     _, info = load_checkpoint(path)
     assert info.num_classes == 8 and info.names == KITTI_CLASSES and info.file_names[-1] == "DontCare"
+    assert info.epoch == 69 and info.inference is None
 
     bare = tmp_path / "bare.pth"
     torch.save({"model_state_dict": model_n.state_dict()}, bare)

@@ -8,7 +8,7 @@ from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.preprocess import preprocess
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
-from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+from yolopoint_ros.features.yolopoint_config import WEIGHT_SETTINGS, YoloPointConfig
 from yolopoint_ros.model import build_model, save_checkpoint
 
 # A random network's heatmap is nearly flat at 1/65 and its boxes score ~0.002: thresholds low enough
@@ -111,7 +111,8 @@ def test_from_weights_drops_dont_care(tmp_path):
     torch.manual_seed(1)
     names = (*KITTI_CLASSES, "DontCare")
     save_checkpoint(tmp_path / "kitti.pth.tar", build_model("n", num_classes=len(names)), names)
-    loaded = YoloPointFrontend.from_weights(tmp_path / "kitti.pth.tar", device="cpu", config=RANDOM_NET)
+    loaded = YoloPointFrontend.from_weights(tmp_path / "kitti.pth.tar", device="cpu",
+                                            settings={name: getattr(RANDOM_NET, name) for name in WEIGHT_SETTINGS})
     assert loaded.name == "yolopoint" and loaded.class_names == KITTI_CLASSES and loaded.descriptor_dim == 64
     features, = loaded.detect([textured(128, 160, 10)])
     assert len(features.boxes) > 0 and features.boxes[:, 5].max() < len(KITTI_CLASSES)

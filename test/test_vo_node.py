@@ -443,7 +443,9 @@ def test_read_only_and_out_of_range_changes_are_refused_and_odom_frame_changes(c
 
 @pytest.mark.parametrize("param,message", [
     ("frontend:=surf", "frontend='surf' is not one of yolopoint, orb, sift"),
-    ("yolopoint.detection_threshold:=1.5", "yolopoint.detection_threshold out of range Min: 0.0, Max: 1.0"),
+    ("yolopoint.detection_threshold:=1.5", "yolopoint.detection_threshold out of range Min: -1.0, Max: 1.0"),
+    ("yolopoint.detection_threshold:=-0.5", "yolopoint.detection_threshold=-0.5 is out of range: use -1 (from the "
+                                            "weights) or a value in [0, 1.0]"),
     ("yolopoint.backend:=tensorrt", "yolopoint.backend='tensorrt' is not one of auto, eager"),
 ])
 def test_bad_parameter_value_stops_the_node_with_a_message_naming_it(param, message):
@@ -570,17 +572,31 @@ def test_debug_image_draws_keypoints_tracks_and_labelled_boxes():
     assert tuple(drawn[48, 50]) == DYNAMIC_BOX_BGR  # left edge of the dynamic box
 
 
-def test_yolopoint_frontend_publishes_its_classes_and_64_float_descriptors(client, tmp_path):
+def test_yolopoint_frontend_publishes_its_classes_descriptors_and_the_settings_it_uses(client, tmp_path):
+    """Official-layout weights: the official keypoint settings, except the one a parameter sets."""
     torch = pytest.importorskip("torch")
-    from yolopoint_ros.model import build_model, save_checkpoint
+    from official_checkpoint import write_official_checkpoint
+
+    from yolopoint_ros.model import build_model
 
     torch.manual_seed(0)
-    weights = tmp_path / "yolopoint_n_random.pth.tar"
-    save_checkpoint(weights, build_model("n", num_classes=len(KITTI_CLASSES)).eval(), KITTI_CLASSES)
+    weights = write_official_checkpoint(tmp_path / "yolopoint_n_random.pth.tar",
+                                        build_model("n", num_classes=len(KITTI_CLASSES)).eval(), KITTI_CLASSES)
+    diagnostics = []
+    client.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 10)
     node = VoNodeProcess(client, "yolopoint", tmp_path / "yolopoint.log",
-                         ["frontend:=yolopoint", f"weights:={weights}", "device:=cpu", "mode:=mono"])
+                         ["frontend:=yolopoint", f"weights:={weights}", "device:=cpu", "mode:=mono",
+                          "yolopoint.nms_radius:=6"])
     try:
         node.wait_until_connected(("image", "camera_info"))
+        wait_for(lambda: any(status.name.startswith("/yolopoint/yolopoint_vo") for array in list(diagnostics)
+                             for status in array.status), what="the node's /diagnostics")
+        ours = next({kv.key: kv.value for kv in status.values} for array in list(diagnostics)
+                    for status in array.status if status.name.startswith("/yolopoint/yolopoint_vo"))
+        assert (ours["yolopoint.detection_threshold"], ours["yolopoint.nms_radius"],
+                ours["yolopoint.conf_thres_box"]) == ("0.12 (official defaults)", "6 (parameter)",
+                                                      "0.4 (official defaults)")
+        assert "yolopoint.nms_radius 6 (parameter)" in node.log_text()
         latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
                              durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
         names = []

@@ -14,8 +14,9 @@ DEFAULT_FRONTEND = "yolopoint"
 
 def make_frontend(name: str, weights: str | os.PathLike | None = None, device: str = "auto",
                   num_features: int = 2000, yolopoint_settings: Mapping[str, object] | None = None) -> Frontend:
-    """The named frontend. 'yolopoint' loads `weights` (None or empty: the bundled model) and takes YoloPointConfig
-    overrides; the classical ones take num_features."""
+    """The named frontend. 'yolopoint' loads `weights` (None or empty: the bundled model) with the settings they
+    carry (features/yolopoint_config.py, weights_config) and `yolopoint_settings` (YoloPointConfig overrides) on
+    top; the classical ones take num_features."""
     if name == "orb":
         from yolopoint_ros.features.classical import OrbFrontend
 
@@ -27,9 +28,7 @@ def make_frontend(name: str, weights: str | os.PathLike | None = None, device: s
     if name == "yolopoint":
         # Imported here so the classical frontends work without loading torch.
         from yolopoint_ros.features.yolopoint import YoloPointFrontend
-        from yolopoint_ros.features.yolopoint_config import YoloPointConfig
         from yolopoint_ros.model.weights import resolve_weights
 
-        return YoloPointFrontend.from_weights(resolve_weights(weights), device=device,
-                                              config=YoloPointConfig().merged(yolopoint_settings))
+        return YoloPointFrontend.from_weights(resolve_weights(weights), device=device, settings=yolopoint_settings)
     raise ConfigError(f"unknown frontend {name!r}: use one of {', '.join(FRONTENDS)}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -13,7 +13,7 @@ from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.base import Features
 from yolopoint_ros.features.postprocess import box_nms, extract_keypoints, keypoint_heatmap, sample_descriptors
 from yolopoint_ros.features.preprocess import ImageTransform, frontend_encoding, preprocess_batch
-from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+from yolopoint_ros.features.yolopoint_config import WEIGHT_SETTINGS, YoloPointConfig, weights_config
 from yolopoint_ros.model import YOLOPoint, load_checkpoint
 from yolopoint_ros.model.checkpoint import IGNORED_CLASS
 from yolopoint_ros.model.device import resolve_device
@@ -41,6 +41,7 @@ class YoloPointFrontend:
     dropped (its channel never yields a box) and `self.class_names` is the rest, index = class_id.
     The model is moved to `device`, put in eval mode and, with config.fp16 on CUDA, converted to half;
     `self.model` is then its inference form for config.backend (model/optimize.py), which is what runs.
+    `from_weights` takes the settings a checkpoint carries (features/yolopoint_config.py, WEIGHT_SETTINGS).
     """
 
     name = "yolopoint"
@@ -48,6 +49,9 @@ class YoloPointFrontend:
     def __init__(self, model: YOLOPoint, class_names: Sequence[str], config: YoloPointConfig | None = None,
                  device: str | torch.device = "auto"):
         self.config = config or YoloPointConfig()
+        # Where each of WEIGHT_SETTINGS came from (from_weights sets it from the checkpoint).
+        self.settings_origin: dict[str, str] = {
+            name: "package defaults" if config is None else "explicit" for name in WEIGHT_SETTINGS}
         if len(class_names) != model.num_classes:
             raise ConfigError(
                 f"{len(class_names)} class names for a YOLOPoint with {model.num_classes} classes: "
@@ -71,10 +75,14 @@ class YoloPointFrontend:
 
     @classmethod
     def from_weights(cls, path: str | os.PathLike, device: str | torch.device = "auto",
-                     config: YoloPointConfig | None = None) -> YoloPointFrontend:
-        """Load a YOLOPoint checkpoint (official .pth.tar or ours) and wrap it."""
+                     settings: Mapping[str, object] | None = None) -> YoloPointFrontend:
+        """Load a YOLOPoint checkpoint (official .pth.tar or ours) and wrap it, with the settings it carries (official
+        ones: the official inference values) and `settings` (YoloPointConfig overrides) on top: those always win."""
         model, info = load_checkpoint(path)
-        return cls(model, info.file_names, config, device)
+        config, origins = weights_config(info.inference, settings, str(info.path))
+        frontend = cls(model, info.file_names, config, device)
+        frontend.settings_origin = origins
+        return frontend
 
     @property
     def descriptor_dim(self) -> int:

@@ -1,4 +1,4 @@
-"""Settings of the YOLOPoint frontend, checked on creation; defaults suit the bundled model.
+"""Settings of the YOLOPoint frontend, checked on creation, and which of them follow the weights.
 
 Kept free of torch so the node can declare its parameters from it without loading the network.
 """
@@ -9,7 +9,7 @@ import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from yolopoint_ros.errors import ConfigError
+from yolopoint_ros.errors import CheckpointError, ConfigError
 
 RESIZE_MODES = ("crop", "pad")
 # How the network runs (model/optimize.py). 'auto' = the fastest correct one measured in bench/README.md:
@@ -20,12 +20,13 @@ BACKENDS = ("auto", "eager", "fused", "channels_last", "onnx", "openvino_bf16")
 
 @dataclass(frozen=True)
 class YoloPointConfig:
-    """Pre- and post-processing settings.
+    """Pre- and post-processing settings; the defaults are this package's own (PACKAGE_SETTINGS).
 
-    detection_threshold 0.005 and nms_radius 4 are SuperGlue's SuperPoint settings; with the bundled model they
-    gave t_rel 0.30 % on held-out `urban` against 0.49 % at the official training values (0.015, 4) (README).
-    Official weights were tuned with the official `configs/kitti_inference.yaml` values (0.12, 8); the box
-    settings and max_det 1000 are that file's (YOLOv5's max_det is 300).
+    A frontend loaded from weights does not start from these for WEIGHT_SETTINGS but from what the checkpoint
+    carries (`weights_config`). detection_threshold 0.005 and nms_radius 4 are SuperGlue's SuperPoint settings;
+    with the bundled model they gave t_rel 0.30 % on held-out `urban` against 0.49 % at the official training
+    values (0.015, 4) (README). The box settings and max_det 1000 are the official `configs/kitti_inference.yaml`
+    values (YOLOv5's max_det is 300).
     """
 
     detection_threshold: float = 0.005  # keypoint heatmap probability to keep a point
@@ -71,6 +72,50 @@ class YoloPointConfig:
 
 
 DEFAULTS: dict[str, object] = {f.name: f.default for f in dataclasses.fields(YoloPointConfig)}
+
+# The settings that follow the weights: the thresholds on the network's own scores (heatmap probability,
+# objectness x class) and the keypoint NMS radius, which a network is tuned with. A checkpoint carries them in
+# its `inference` entry (yolopoint_train and `yolopoint_weights strip` write it). The others (border, budgets,
+# box IoU and NMS mode, image size, backend) belong to the application and are the same for every network.
+WEIGHT_SETTINGS: tuple[str, ...] = ("detection_threshold", "nms_radius", "conf_thres_box")
+# For checkpoints without an `inference` entry (the official ones): the official configs/kitti_inference.yaml
+# (superpoint.detection_threshold, superpoint.nms, yolo.conf_thres_box).
+OFFICIAL_SETTINGS: dict[str, object] = {"detection_threshold": 0.12, "nms_radius": 8, "conf_thres_box": 0.4}
+# What this package's own networks are measured with (the YoloPointConfig defaults); yolopoint_train writes them.
+PACKAGE_SETTINGS: dict[str, object] = {name: DEFAULTS[name] for name in WEIGHT_SETTINGS}
+
+
+def weights_config(inference: Mapping[str, object] | None, overrides: Mapping[str, object] | None = None,
+                   checkpoint: str = "checkpoint") -> tuple[YoloPointConfig, dict[str, str]]:
+    """The settings for a checkpoint whose `inference` entry is `inference` (None: an official checkpoint, which
+    gets OFFICIAL_SETTINGS), `overrides` on top (explicit settings always win), and where each WEIGHT_SETTINGS
+    value came from: 'explicit', 'weights', 'official defaults' or 'package defaults' (a setting the entry lacks).
+    A bad entry raises CheckpointError naming `checkpoint`; bad overrides raise ConfigError."""
+    carried = dict(OFFICIAL_SETTINGS if inference is None else inference)
+    try:
+        unknown = sorted(set(carried) - set(WEIGHT_SETTINGS))
+        if unknown:
+            raise ConfigError(f"{', '.join(map(str, unknown))} cannot follow the weights "
+                              f"(only {', '.join(WEIGHT_SETTINGS)} do)")
+        from_weights = YoloPointConfig().merged(carried)
+    except ConfigError as exc:
+        raise CheckpointError(f"{checkpoint}: its inference settings are unusable: {exc}; rewrite them with "
+                              "`yolopoint_weights strip IN OUT --yolopoint NAME=VALUE`") from None
+    config = from_weights.merged(overrides)
+    origin = "official defaults" if inference is None else "weights"
+    origins = {name: "explicit" if name in (overrides or {}) else origin if name in carried else "package defaults"
+               for name in WEIGHT_SETTINGS}
+    return config, origins
+
+
+def describe_settings(config: YoloPointConfig, origins: Mapping[str, str]) -> dict[str, str]:
+    """WEIGHT_SETTINGS name -> 'VALUE (ORIGIN)', for logs and diagnostics."""
+    return {name: f"{getattr(config, name)} ({origins[name]})" for name in WEIGHT_SETTINGS}
+
+
+def settings_summary(config: YoloPointConfig, origins: Mapping[str, str]) -> str:
+    """'detection_threshold 0.12 (official defaults), nms_radius 8 (...), ...': what a tool prints."""
+    return ", ".join(f"{name} {text}" for name, text in describe_settings(config, origins).items())
 
 
 def parse_settings(items: list[str] | None) -> dict[str, object]:

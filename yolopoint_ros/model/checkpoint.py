@@ -1,5 +1,8 @@
 """Checkpoint I/O in the official YOLOPoint layout (`torch.save` of a dict with `model_state_dict`, `names`, ...).
 
+Our files add one entry, `inference`: the post-processing settings the network was tuned with
+(features/yolopoint_config.py, WEIGHT_SETTINGS); official files have none. The official loader ignores it.
+
 Files are loaded with `torch.load(weights_only=True)`: a file that needs arbitrary unpickling is refused.
 """
 
@@ -10,6 +13,7 @@ import pickle
 import pickletools
 import warnings
 import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,6 +50,7 @@ class CheckpointInfo:
     file_names: tuple[str, ...]  # the class list as stored, one per Detect class channel
     epoch: int | None = None
     extra: dict = field(default_factory=dict, repr=False)
+    inference: dict | None = None  # the file's `inference` entry; None in official checkpoints
 
 
 def _read(path: Path) -> object:
@@ -143,8 +148,12 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     names = tuple(n for n in file_names if n != IGNORED_CLASS)
     extra = {k: v for k, v in meta.items() if k in ("model_name", "config", "fitness", "global_step")}
     epoch = meta.get("epoch")
+    inference = meta.get("inference")
+    if inference is not None and not isinstance(inference, dict):
+        raise CheckpointError(f"{path}: its 'inference' entry is a {type(inference).__name__}, not a dict of "
+                              "settings; rewrite it with `yolopoint_weights strip IN OUT --yolopoint NAME=VALUE`")
     info = CheckpointInfo(path, variant, num_classes, names, file_names,
-                          int(epoch) if isinstance(epoch, (int, float)) else None, extra)
+                          int(epoch) if isinstance(epoch, (int, float)) else None, extra, inference)
     return model, info
 
 
@@ -158,8 +167,9 @@ def _class_names(meta: dict, num_classes: int) -> tuple[str, ...]:
 
 
 def save_checkpoint(path: str | os.PathLike, model: YOLOPoint, names: list[str] | tuple[str, ...],
-                    **training_state: object) -> None:
-    """Write `model` in the official layout, atomically; `training_state` adds epoch, optimizer state..."""
+                    inference: Mapping[str, object] | None = None, **training_state: object) -> None:
+    """Write `model` in the official layout, atomically; `inference` (the settings it was tuned with) becomes the
+    `inference` entry, None writes none; `training_state` adds epoch, optimizer state..."""
     if len(names) != model.num_classes:
         raise CheckpointError(f"{path}: {len(names)} class names for a model with {model.num_classes} classes")
     payload = {
@@ -168,6 +178,7 @@ def save_checkpoint(path: str | os.PathLike, model: YOLOPoint, names: list[str] 
         "version": model.variant,
         "model_name": "YOLOPoint",
         "config": {"model": {"name": "YOLOPoint", "version": model.variant}, "names": list(names)},
+        **({} if inference is None else {"inference": dict(inference)}),
         **training_state,
     }
     try:

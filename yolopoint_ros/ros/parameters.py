@@ -6,7 +6,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from yolopoint_ros.features.yolopoint_config import BACKENDS, RESIZE_MODES
+from yolopoint_ros.features.yolopoint_config import BACKENDS, OFFICIAL_SETTINGS, RESIZE_MODES, WEIGHT_SETTINGS
 from yolopoint_ros.features.yolopoint_config import DEFAULTS as YOLOPOINT_DEFAULTS
 from yolopoint_ros.vo.config import VOConfig
 
@@ -14,6 +14,10 @@ ParamValue = bool | int | float | str | tuple[str, ...] | tuple[float, ...]
 
 _VO_DEFAULTS = {f.name: f.default for f in dataclasses.fields(VOConfig)}
 YOLOPOINT_PREFIX = "yolopoint."  # the frontend's settings, a parameter namespace (`yolopoint:` in YAML)
+# The value of a `yolopoint.*` parameter that follows the weights (WEIGHT_SETTINGS) meaning "as the weights say".
+# A sentinel rather than an unset (typed, valueless) parameter: rclpy's parameter service answers a request that
+# names an unset parameter with no values at all, which breaks `ros2 param get` and `ros2 param dump`.
+FROM_WEIGHTS = -1
 
 
 @dataclass(frozen=True)
@@ -29,6 +33,8 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
     allow_empty: bool = True  # False: an empty string is refused (a frame id must name a frame)
     size: int | None = None  # the length a list value must have (a vector)
+    # A YOLOPoint setting that follows the weights: its default, FROM_WEIGHTS, leaves the value to them.
+    follows_weights: bool = False
 
     def check(self, value: object) -> str | None:
         """Why `value` is refused for this parameter, or None when it is fine."""
@@ -38,6 +44,9 @@ class ParamSpec:
             return f"parameter {self.name}={value!r} is not one of {', '.join(self.choices)}"
         if self.low is not None and isinstance(value, int | float) and not self.low <= value <= self.high:
             return f"parameter {self.name}={value} is out of range [{self.low}, {self.high}]"
+        if self.follows_weights and isinstance(value, int | float) and FROM_WEIGHTS < value < 0:
+            return (f"parameter {self.name}={value} is out of range: use {FROM_WEIGHTS} (from the weights) or a "
+                    f"value in [0, {self.high}]")
         if self.size is not None and (len(value) != self.size or not all(math.isfinite(v) for v in value)):
             return (f"parameter {self.name}={list(value)} must hold {self.size} finite numbers, "
                     f"e.g. {list(self.default)}")
@@ -137,8 +146,15 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
 
 def _yolopoint(name: str, description: str, low: float | None = None, high: float | None = None,
                choices: tuple[str, ...] = ()) -> ParamSpec:
-    """A read-only `yolopoint.<name>` parameter that maps onto YoloPointConfig.<name>."""
-    return ParamSpec(YOLOPOINT_PREFIX + name, YOLOPOINT_DEFAULTS[name], description, True, low, high, choices)
+    """A read-only `yolopoint.<name>` parameter that maps onto YoloPointConfig.<name>. One of WEIGHT_SETTINGS
+    defaults to FROM_WEIGHTS: the weights decide (their own value, else the official one) unless it is set."""
+    default = YOLOPOINT_DEFAULTS[name]
+    if name not in WEIGHT_SETTINGS:
+        return ParamSpec(YOLOPOINT_PREFIX + name, default, description, True, low, high, choices)
+    description += (f"; {FROM_WEIGHTS} = from the weights: the value the checkpoint carries (the bundled model: "
+                    f"{default}), else the official {OFFICIAL_SETTINGS[name]}")
+    return ParamSpec(YOLOPOINT_PREFIX + name, type(default)(FROM_WEIGHTS), description, True, FROM_WEIGHTS, high,
+                     choices, follows_weights=True)
 
 
 YOLOPOINT_PARAMS: tuple[ParamSpec, ...] = (
@@ -160,8 +176,9 @@ ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + VO_PARAMS + YOLOPOINT_PARAMS
 
 
 def yolopoint_settings_from(values: dict[str, ParamValue]) -> dict[str, ParamValue]:
-    """The YoloPointConfig overrides held by the node's `yolopoint.*` parameters."""
-    return {spec.name.removeprefix(YOLOPOINT_PREFIX): values[spec.name] for spec in YOLOPOINT_PARAMS}
+    """The YoloPointConfig overrides held by the node's `yolopoint.*` parameters (FROM_WEIGHTS: none)."""
+    return {spec.name.removeprefix(YOLOPOINT_PREFIX): values[spec.name] for spec in YOLOPOINT_PARAMS
+            if not (spec.follows_weights and values[spec.name] == FROM_WEIGHTS)}
 
 CLASS_NAMES_DESCRIPTION = "class names of ~/detections class_id (index), from the frontend; read-only"
 

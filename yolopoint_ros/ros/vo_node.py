@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -32,6 +32,7 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.cli import report_error
 from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, InputError, TransformError, YolopointError
+from yolopoint_ros.features.yolopoint_config import describe_settings
 from yolopoint_ros.geometry import rotation_vector
 from yolopoint_ros.ros.client import (
     Detections,
@@ -63,6 +64,7 @@ from yolopoint_ros.ros.frames import BaseOdometry, camera_pose, mount_transform
 from yolopoint_ros.ros.parameters import (
     ALL_PARAMS,
     CLASS_NAMES_DESCRIPTION,
+    YOLOPOINT_PREFIX,
     ParamSpec,
     help_text,
     vo_config_from,
@@ -136,6 +138,8 @@ class VoNode(Node):
         except ConfigError as exc:
             raise ConfigError(f"parameters frontend={values['frontend']!r}, weights={values['weights']!r}: {exc} "
                               "(node parameter: -p weights:=PATH)") from exc
+        # The settings that follow the weights, as used, with where each came from: logged, and on /diagnostics.
+        self._weight_settings = self._describe_weight_settings(values["weights"])
         self._class_names = tuple(self._frontend.class_names)
         class_names_descriptor = ParameterDescriptor(description=CLASS_NAMES_DESCRIPTION, read_only=True)
         # rclpy cannot infer the type of an empty list: a frontend without classes leaves it unset.
@@ -186,6 +190,17 @@ class VoNode(Node):
             + (f" and {self._image_name('right')}" if self._stereo else ""))
 
     # --- set-up -----------------------------------------------------------------------------------------
+    def _describe_weight_settings(self, weights: str) -> dict[str, str]:
+        if self._frontend.name != "yolopoint":
+            return {}
+        origins = {name: "parameter" if origin == "explicit" else origin
+                   for name, origin in self._frontend.settings_origin.items()}
+        described = {YOLOPOINT_PREFIX + name: text
+                     for name, text in describe_settings(self._frontend.config, origins).items()}
+        self.get_logger().info(f"weights {weights or 'bundled'}: " + ", ".join(f"{name} {text}" for name, text
+                                                                                in described.items()))
+        return described
+
     def _create_publishers(self) -> None:
         self._keypoints_pub = self.create_publisher(PointCloud2, "~/keypoints", 10)
         self._detections_pub = self.create_publisher(PointCloud2, "~/detections", 10)
@@ -496,8 +511,10 @@ class VoNode(Node):
     def _publish_diagnostics(self) -> None:
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [self._stats.status(f"{self.get_fully_qualified_name()}: visual odometry", self._frontend.name,
-                                           self._pairer.unpaired, self._paused)]
+        status = self._stats.status(f"{self.get_fully_qualified_name()}: visual odometry", self._frontend.name,
+                                    self._pairer.unpaired, self._paused)
+        status.values.extend(KeyValue(key=key, value=value) for key, value in self._weight_settings.items())
+        array.status = [status]
         self._diagnostics_pub.publish(array)
 
     # --- reset, pause, resume -----------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.data.poses import TrajectoryWriter
 from yolopoint_ros.errors import ConfigError, DatasetError, YolopointError
 from yolopoint_ros.features.factory import DEFAULT_FRONTEND, FRONTENDS, make_frontend
-from yolopoint_ros.features.yolopoint_config import parse_settings
+from yolopoint_ros.features.yolopoint_config import parse_settings, settings_summary
 from yolopoint_ros.progress import ProgressBar
 from yolopoint_ros.vo.config import BOX_SOURCES, MODES, SCALE_SOURCES, VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
@@ -102,9 +102,11 @@ def run(args: argparse.Namespace) -> int:
     vo = VisualOdometry(frontend, sequence.camera, config)
     scale = {"stereo": "stereo baseline (metric)", "gt": "ground-truth step lengths",
              "map": "the map's, fixed at initialisation (first baseline 1, no metric scale)"}[vo.scale_source]
+    settings = (f"{settings_summary(frontend.config, frontend.settings_origin)}, "
+                if frontend_name == "yolopoint" else "")
     print(f"vo_offline: frontend {frontend_name}{' (default)' if args.frontend is None else ''}, "
-          f"weights {args.weights or ('bundled' if frontend_name == 'yolopoint' else '-')}, mode {args.mode}, "
-          f"boxes {args.boxes}, scale source: {scale}, "
+          f"weights {args.weights or ('bundled' if frontend_name == 'yolopoint' else '-')}, {settings}"
+          f"mode {args.mode}, boxes {args.boxes}, scale source: {scale}, "
           f"sequence {sequence.path} ({len(sequence)} frames)")
 
     results = []

@@ -19,6 +19,7 @@ import torch
 
 from yolopoint_ros.data.atomic import atomic_path, remove_stale_partials
 from yolopoint_ros.errors import CheckpointError, ConfigError
+from yolopoint_ros.features.yolopoint_config import PACKAGE_SETTINGS
 from yolopoint_ros.model import YOLOPoint, save_checkpoint
 from yolopoint_ros.progress import ProgressBar
 from yolopoint_ros.train.datasets import collate
@@ -373,7 +374,8 @@ class Trainer:
         state = {"epoch": self._epoch(), "global_step": self.step, "optimizer_state_dict": self.optimizer.state_dict(),
                  "fitness": -mean_loss, "best_loss": self.best_loss, "elapsed_s": self.elapsed_s,
                  "torch_rng_state": torch.get_rng_state(), "rank_rng_states": rank_states,
-                 "train_args": dict(self.config.args)}
+                 "train_args": dict(self.config.args),
+                 "inference": PACKAGE_SETTINGS}  # what this package's networks are measured with (README, Weights)
         if self.config.amp:
             state["grad_scaler_state"] = self.scaler.state_dict()
         network = network_of(self.model)
