@@ -11,6 +11,7 @@ import torch
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiWriter, ObjectLabel
 from yolopoint_ros.features.postprocess import keypoint_heatmap
+from yolopoint_ros.features.yolopoint_config import PACKAGE_SETTINGS
 from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.model import build_model, load_checkpoint
 from yolopoint_ros.tools.yolopoint_train import main
@@ -194,6 +195,7 @@ def test_shapes_training_lowers_the_detector_loss_and_resumes_exactly(tmp_path):
                  "checkpoints/step_0000008.pth.tar"):
         model, info = load_checkpoint(tmp_path / name)
         assert info.variant == "n" and info.names == KITTI_CLASSES
+        assert info.inference == PACKAGE_SETTINGS  # measured with the package's keypoint settings, not the official
     assert (tmp_path / "loss_curves.png").stat().st_size > 0
 
     # Resuming from step 4 recomputes steps 5..8 exactly and rewrites the log from there.

@@ -13,7 +13,7 @@ from test_vo_node import VoNodeProcess, render, wait_for
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.features.preprocess import preprocess
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
-from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+from yolopoint_ros.features.yolopoint_config import PACKAGE_SETTINGS, YoloPointConfig
 from yolopoint_ros.model import build_model, save_checkpoint
 from yolopoint_ros.ros.conversions import pointcloud2_to_structured
 from yolopoint_ros.vo.dynamic_filter import keypoints_in_boxes
@@ -60,7 +60,7 @@ def test_keypoints_inside_dynamic_boxes_are_absent_from_the_published_keypoints(
     image = render(0.0, 0.0)
     model = crafted_model(image)
     weights = tmp_path / "yolopoint_n_crafted.pth.tar"
-    save_checkpoint(weights, model, KITTI_CLASSES)
+    save_checkpoint(weights, model, KITTI_CLASSES, inference=PACKAGE_SETTINGS)  # the node's settings are `offline`'s
     offline = YoloPointFrontend(model, KITTI_CLASSES, YoloPointConfig(backend="eager"), device="cpu").detect([image])[0]
     assert len(offline.boxes) >= 1 and set(offline.boxes[:, 5].astype(int)) == {CAR}
     inside_offline = keypoints_in_boxes(offline.keypoints_px, offline.boxes, MARGIN_PX)

@@ -150,20 +150,25 @@ def test_mono_on_urban_with_ground_truth_scale_has_no_nan_and_says_so(synth_sequ
     # Only sanity is asserted: at 620×188 with 1000 ORB features the mono map drifts (see test_mono.py)
 
 
-def test_yolopoint_frontend_runs_from_a_weights_file(wall_sequence, tmp_path, capsys):
-    """The wiring only (random weights): --frontend yolopoint --weights W loads the file and runs every frame."""
+def test_yolopoint_frontend_runs_from_a_weights_file_with_its_settings_and_the_given_ones(wall_sequence, tmp_path,
+                                                                                         capsys):
+    """The wiring (random weights in the official layout): --frontend yolopoint --weights W loads the file and runs
+    every frame, with the official keypoint settings except the one --yolopoint sets."""
     import torch
+    from official_checkpoint import write_official_checkpoint
 
     from yolopoint_ros.classes import KITTI_CLASSES
-    from yolopoint_ros.model import build_model, save_checkpoint
+    from yolopoint_ros.model import build_model
 
     torch.manual_seed(0)
-    weights = tmp_path / "random_n.pth.tar"
-    save_checkpoint(weights, build_model("n", num_classes=len(KITTI_CLASSES)).eval(), KITTI_CLASSES)
+    weights = write_official_checkpoint(tmp_path / "random_n.pth.tar",
+                                        build_model("n", num_classes=len(KITTI_CLASSES)).eval(), KITTI_CLASSES)
     trajectory, timings = tmp_path / "traj.txt", tmp_path / "timings.csv"
     assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--frontend",
-                 "yolopoint", "--weights", str(weights), "--device", "cpu", "--frames", "0:3", "--no-progress"]) == 0
-    assert f"frontend yolopoint, weights {weights}" in capsys.readouterr().out
+                 "yolopoint", "--weights", str(weights), "--device", "cpu", "--frames", "0:3", "--no-progress",
+                 "--yolopoint", "detection_threshold=0.0"]) == 0  # a random network's points are all below 0.12
+    assert (f"frontend yolopoint, weights {weights}, detection_threshold 0.0 (explicit), nms_radius 8 (official "
+            "defaults), conf_thres_box 0.4 (official defaults), mode stereo") in capsys.readouterr().out
     assert len(read_poses(trajectory)) == 3 and np.all(np.isfinite(read_poses(trajectory)))
     assert len(read_rows(timings)) == 3
 
