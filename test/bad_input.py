@@ -116,6 +116,8 @@ CASES: tuple[Case, ...] = (
          "{seq_image_size}/image_1/000001.png", keeps=TRAJECTORY),
     Case("vo_offline", "binary garbage", "{seq} --output {out}/t.txt --weights {garbage}",
          "{garbage}: not a readable torch checkpoint"),
+    Case("vo_offline", "bad value", "{seq} --output {out}/t.txt --weights {weights_bad_inference}",
+         "{weights_bad_inference}: its inference settings are unusable"),
     Case("vo_offline", "output under a file", "{seq} --output {out}/a_file/t.txt --frontend orb", "{out}/a_file"),
     Case("vo_offline", "output in a read-only folder", "{seq} --output {out}/readonly/t.txt --frontend orb",
          "{out}/readonly", file_modes=True),
@@ -154,6 +156,10 @@ CASES: tuple[Case, ...] = (
     Case("yolopoint_weights", "malformed file", "info {weights_not_yolopoint}",
          "{weights_not_yolopoint}: no YOLOPoint state_dict"),
     Case("yolopoint_weights", "unreadable", "info {unreadable}", "{unreadable}: cannot be read", file_modes=True),
+    Case("yolopoint_weights", "bad value", "info {weights_bad_inference}",
+         "{weights_bad_inference}: its inference settings are unusable"),
+    Case("yolopoint_weights", "bad value", "strip {weights} {out}/w.pth.tar --yolopoint backend=onnx",
+         "--yolopoint backend"),
     Case("yolopoint_weights", "output under a file", "strip {weights} {out}/a_file/w.pth.tar", "{out}/a_file"),
     Case("yolopoint_weights", "full disk", "strip {weights} {out}/w.pth.tar", "{out}/w.pth.tar: cannot be written",
          full_disk=True),
@@ -188,6 +194,9 @@ CASES: tuple[Case, ...] = (
     Case("vo_node", "bad value", "--ros-args -p frontend:=orb -p box_margin_px:=5", "box_margin_px"),
     Case("vo_node", "non-finite value", "--ros-args -p frontend:=orb -p max_depth_m:=.nan", "max_depth_m"),
     Case("vo_node", "bad value", "--ros-args -p frontend:=sift2", "frontend"),
+    Case("vo_node", "bad value", "--ros-args -p yolopoint.detection_threshold:=-0.5", "yolopoint.detection_threshold"),
+    Case("vo_node", "bad value", "--ros-args -p weights:={weights_bad_inference}", "{weights_bad_inference}: its "
+         "inference settings"),
     Case("vo_node", "bad value", "--ros-args -p frontend:=orb -p odom_frame:=\"''\"", "odom_frame"),
     Case("vo_node", "malformed file", "--ros-args -p frontend:=orb -p odom_frame:=", "-p odom_frame:="),
     Case("vo_node", "wrong column count", "--ros-args -p frontend:=orb -p camera_mount_xyz:=[1.0,2.0]",
@@ -323,6 +332,9 @@ def build_corpus(root: Path) -> dict[str, str]:
     files["weights_code"].write_bytes(pickle.dumps({"model_state_dict": _RunsCode()}))
     files["weights_not_yolopoint"] = root / "not_yolopoint.pth.tar"
     torch.save({"epoch": 3}, files["weights_not_yolopoint"])
+    files["weights_bad_inference"] = root / "bad_inference.pth.tar"  # an NMS radius must be a whole number of px
+    torch.save({**torch.load(files["weights"], weights_only=True), "inference": {"nms_radius": 4.5}},
+               files["weights_bad_inference"])
 
     # ROS parameter files.
     files["yaml_malformed"] = root / "malformed.yaml"
