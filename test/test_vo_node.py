@@ -586,7 +586,7 @@ def test_yolopoint_frontend_publishes_its_classes_descriptors_and_the_settings_i
     client.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 10)
     node = VoNodeProcess(client, "yolopoint", tmp_path / "yolopoint.log",
                          ["frontend:=yolopoint", f"weights:={weights}", "device:=cpu", "mode:=mono",
-                          "yolopoint.nms_radius:=6"])
+                          "yolopoint.nms_radius:=6", "yolopoint.backend:=eager"])  # no ONNX export at start
     try:
         node.wait_until_connected(("image", "camera_info"))
         wait_for(lambda: any(status.name.startswith("/yolopoint/yolopoint_vo") for array in list(diagnostics)
