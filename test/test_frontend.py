@@ -6,6 +6,7 @@ import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
+from yolopoint_ros.features.postprocess import sample_descriptors
 from yolopoint_ros.features.preprocess import preprocess
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
 from yolopoint_ros.features.yolopoint_config import YoloPointConfig
@@ -92,6 +93,23 @@ def test_mono_equals_its_grey_bgr_copy_and_rgb_is_reordered(frontend):
     from_rgb, _ = preprocess(colour[:, :, ::-1], "rgb8")
     from_bgr, _ = preprocess(colour, "bgr8")
     assert torch.equal(from_rgb, from_bgr)
+
+
+def test_sub_pixel_keypoints_keep_their_peaks_and_take_the_descriptors_there(model, frontend):
+    image = textured(128, 160, 12)
+    integer, = frontend.detect([image])
+    refined_frontend = YoloPointFrontend(model, KITTI_CLASSES, RANDOM_NET.merged({"subpixel": "log_quadratic"}),
+                                         device="cpu")
+    refined, = refined_frontend.detect([image])
+    shift = refined.keypoints_px - integer.keypoints_px
+    assert np.abs(shift).max() <= 0.5 and np.abs(shift).max() > 0.1  # the same peaks, in the same order, moved
+    np.testing.assert_array_equal(refined.scores, integer.scores)
+    x, transform = preprocess(image, "bgr8")
+    with torch.inference_mode():
+        dense = model.eval()(x)["desc"][0]
+    input_px = torch.from_numpy(refined.keypoints_px) - torch.tensor([transform.offset_x, transform.offset_y])
+    np.testing.assert_allclose(refined.descriptors, sample_descriptors(input_px, dense).numpy(), atol=1e-5)
+    assert np.abs(refined.descriptors - integer.descriptors).max() > 1e-3
 
 
 def test_images_of_two_sizes_in_one_call(frontend):

@@ -11,10 +11,11 @@ from yolopoint_ros.features.postprocess import (
     extract_keypoints,
     greedy_box_nms,
     keypoint_heatmap,
+    refine_keypoints,
     sample_descriptors,
 )
 from yolopoint_ros.features.preprocess import plan_input, preprocess
-from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+from yolopoint_ros.features.yolopoint_config import SUBPIXEL_METHODS, YoloPointConfig
 
 
 def greedy_point_nms(scores: np.ndarray, radius: int) -> set[tuple[int, int]]:
@@ -129,6 +130,40 @@ def test_threshold_border_and_top_k():
         assert all_kp.min() >= 4 and all_kp[:, 0].max() < 92 and all_kp[:, 1].max() < 60
         assert torch.equal(top_s, all_s[:10]) and torch.equal(top_kp, all_kp[:10])  # best first
         assert bool((all_s[:-1] >= all_s[1:]).all())
+
+
+def gaussian_peaks(hw, centres_uv, sigma_px):
+    """H×W float64 heatmap: a Gaussian bump of height 0.3 at each (u, v) centre (sub-pixel)."""
+    v, u = torch.meshgrid(torch.arange(hw[0], dtype=torch.float64), torch.arange(hw[1], dtype=torch.float64),
+                          indexing="ij")
+    return sum(0.3 * torch.exp(-((u - cu) ** 2 + (v - cv) ** 2) / (2 * sigma_px**2)) for cu, cv in centres_uv)
+
+
+@pytest.mark.parametrize("sigma_px", [0.7, 1.0, 1.5])
+def test_log_quadratic_recovers_a_sub_pixel_gaussian_peak(sigma_px):
+    offsets = [-0.45, -0.3, -0.1, 0.0, 0.2, 0.4, 0.49]
+    centres = [(12 + 14 * i + du, 10 + 12 * (i % 3) - du / 2) for i, du in enumerate(offsets)]
+    heatmap = gaussian_peaks((48, 110), centres, sigma_px)
+    (keypoints_px, _), = extract_keypoints(heatmap[None], 4, 0.01, 4)
+    assert len(keypoints_px) == len(centres)
+    refined = refine_keypoints(heatmap, keypoints_px, "log_quadratic")
+    expected = torch.tensor(centres, dtype=refined.dtype)
+    order = torch.cdist(refined, expected).argmin(dim=1)
+    assert torch.equal(order.sort().values, torch.arange(len(centres)))
+    assert float((refined - expected[order]).abs().max()) < 0.05
+    assert float((keypoints_px - expected[order]).abs().max()) > 0.4  # the integer peak alone is not
+
+
+@pytest.mark.parametrize("method", SUBPIXEL_METHODS)
+def test_refined_keypoints_stay_within_half_a_pixel_of_their_peak(method):
+    heatmap = torch.rand(1, 50, 70, generator=torch.Generator().manual_seed(4))
+    heatmap[0, :, 0] = 1.0  # peaks on the border: their outside neighbours repeat the edge
+    (keypoints_px, _), = extract_keypoints(heatmap, 2, 0.0, 0)
+    refined = refine_keypoints(heatmap[0], keypoints_px, method)
+    shift = (refined - keypoints_px).abs()
+    assert float(shift.max()) <= 0.5 and bool(torch.isfinite(refined).all())
+    assert (float(shift.max()) == 0.0) == (method == "none")
+    assert refined.dtype == keypoints_px.dtype and refined.shape == keypoints_px.shape
 
 
 def test_descriptor_at_a_cell_centre_is_that_cell_and_descriptors_are_unit_length():

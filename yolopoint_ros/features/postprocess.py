@@ -72,6 +72,35 @@ def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshol
     return results
 
 
+def refine_keypoints(heatmap: torch.Tensor, keypoints_px: torch.Tensor, method: str) -> torch.Tensor:
+    """N×2 integer (u, v) peaks of an H×W heatmap -> N×2 sub-pixel positions, each within half a pixel.
+
+    'quadratic': per axis the vertex of the parabola through the peak and its two neighbours; 'log_quadratic' the
+    same on log probabilities (a Gaussian peak's exact vertex); 'soft_argmax' the mean offset over the 3×3
+    square weighted by probability. Only the kept points are worked on. Neighbours beyond the map repeat the edge.
+    """
+    if method == "none" or len(keypoints_px) == 0:
+        return keypoints_px
+    height, width = heatmap.shape
+    u, v = keypoints_px[:, 0].long(), keypoints_px[:, 1].long()
+    steps = torch.arange(-1, 2, device=heatmap.device)
+    rows = (v[:, None, None] + steps[None, :, None]).clamp(0, height - 1)
+    cols = (u[:, None, None] + steps[None, None, :]).clamp(0, width - 1)
+    square = heatmap[rows, cols].double()  # N×3×3, row = v offset, column = u offset
+    if method == "soft_argmax":
+        total = square.sum(dim=(1, 2)).clamp(min=1e-12)
+        offsets = torch.stack(((square.sum(1) * steps).sum(1), (square.sum(2) * steps).sum(1)), dim=1) / total[:, None]
+    else:
+        if method == "log_quadratic":
+            square = square.clamp(min=1e-12).log()
+        before = torch.stack((square[:, 1, 0], square[:, 0, 1]), dim=1)
+        at = square[:, 1, 1, None]
+        after = torch.stack((square[:, 1, 2], square[:, 2, 1]), dim=1)
+        curvature = before - 2.0 * at + after
+        offsets = torch.where(curvature < 0, 0.5 * (before - after) / curvature.clamp(max=-1e-12), 0.0)
+    return keypoints_px + offsets.clamp(-0.5, 0.5).to(keypoints_px.dtype)
+
+
 def greedy_nms(heatmap: torch.Tensor, index: torch.Tensor, scores: torch.Tensor, radius: int) -> torch.Tensor:
     """Which candidates greedy NMS keeps (take the best, suppress its (2r+1)² square, repeat): `index` holds
     their flat indices into the contiguous B×H×W map in increasing order, `scores` their values (> 0); every

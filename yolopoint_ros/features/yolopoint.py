@@ -11,7 +11,13 @@ import torch
 
 from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.base import Features
-from yolopoint_ros.features.postprocess import box_nms, extract_keypoints, keypoint_heatmap, sample_descriptors
+from yolopoint_ros.features.postprocess import (
+    box_nms,
+    extract_keypoints,
+    keypoint_heatmap,
+    refine_keypoints,
+    sample_descriptors,
+)
 from yolopoint_ros.features.preprocess import ImageTransform, frontend_encoding, preprocess_batch
 from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 from yolopoint_ros.model import YOLOPoint, load_checkpoint
@@ -109,13 +115,22 @@ class YoloPointFrontend:
         x, transforms = preprocess_batch(images, encodings, cfg.resize_mode, self.device)
         x = x.half() if self.half else x
         outputs = self.model(x) if with_boxes else self.model.keypoints(x)
-        keypoints = extract_keypoints(keypoint_heatmap(outputs["semi"]), cfg.nms_radius, cfg.detection_threshold,
-                                      cfg.remove_borders, cfg.max_keypoints, transforms[0].valid_hw)
+        return self._features(outputs, transforms, with_boxes)
+
+    def _features(self, outputs: dict, transforms: list[ImageTransform], with_boxes: bool) -> list[Features]:
+        """The network's outputs for a batch -> one Features each, by config's post-processing."""
+        cfg = self.config
+        heatmap = keypoint_heatmap(outputs["semi"])
+        keypoints = [(refine_keypoints(image_heatmap, keypoints_px, cfg.subpixel), scores)
+                     for image_heatmap, (keypoints_px, scores)
+                     in zip(heatmap, extract_keypoints(heatmap, cfg.nms_radius, cfg.detection_threshold,
+                                                       cfg.remove_borders, cfg.max_keypoints,
+                                                       transforms[0].valid_hw), strict=True)]
         if with_boxes:
             decoded = outputs["objects"][0].index_select(2, self._prediction_columns)
             boxes = box_nms(decoded, cfg.conf_thres_box, cfg.iou_thres_box, cfg.agnostic_nms, cfg.max_det)
         else:
-            boxes = [torch.zeros((0, 6), device=x.device)] * len(images)
+            boxes = [torch.zeros((0, 6), device=heatmap.device)] * len(transforms)
         return [
             self._to_features(keypoints_px, scores, sample_descriptors(keypoints_px, dense), image_boxes, transform)
             for (keypoints_px, scores), dense, image_boxes, transform
