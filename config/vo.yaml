@@ -110,8 +110,8 @@ yolopoint_vo:
       remove_borders: 4
       # best points kept per image; -1 keeps all
       max_keypoints: -1
-      # sub-pixel keypoint position from the heatmap around each kept peak
-      subpixel: "none"
+      # each kept heatmap peak moved to its sub-pixel position (a parabola through the log heatmap and its neighbours, per axis)
+      subpixel: false
       # objectness x class score to keep a box
       conf_thres_box: 0.4
       # box NMS IoU threshold

@@ -98,7 +98,7 @@ def test_mono_equals_its_grey_bgr_copy_and_rgb_is_reordered(frontend):
 def test_sub_pixel_keypoints_keep_their_peaks_and_take_the_descriptors_there(model, frontend):
     image = textured(128, 160, 12)
     integer, = frontend.detect([image])
-    refined_frontend = YoloPointFrontend(model, KITTI_CLASSES, RANDOM_NET.merged({"subpixel": "log_quadratic"}),
+    refined_frontend = YoloPointFrontend(model, KITTI_CLASSES, RANDOM_NET.merged({"subpixel": True}),
                                          device="cpu")
     refined, = refined_frontend.detect([image])
     shift = refined.keypoints_px - integer.keypoints_px

@@ -15,7 +15,7 @@ from yolopoint_ros.features.postprocess import (
     sample_descriptors,
 )
 from yolopoint_ros.features.preprocess import plan_input, preprocess
-from yolopoint_ros.features.yolopoint_config import SUBPIXEL_METHODS, YoloPointConfig
+from yolopoint_ros.features.yolopoint_config import YoloPointConfig
 
 
 def greedy_point_nms(scores: np.ndarray, radius: int) -> set[tuple[int, int]]:
@@ -140,13 +140,13 @@ def gaussian_peaks(hw, centres_uv, sigma_px):
 
 
 @pytest.mark.parametrize("sigma_px", [0.7, 1.0, 1.5])
-def test_log_quadratic_recovers_a_sub_pixel_gaussian_peak(sigma_px):
+def test_refinement_recovers_a_sub_pixel_gaussian_peak(sigma_px):
     offsets = [-0.45, -0.3, -0.1, 0.0, 0.2, 0.4, 0.49]
     centres = [(12 + 14 * i + du, 10 + 12 * (i % 3) - du / 2) for i, du in enumerate(offsets)]
     heatmap = gaussian_peaks((48, 110), centres, sigma_px)
     (keypoints_px, _), = extract_keypoints(heatmap[None], 4, 0.01, 4)
     assert len(keypoints_px) == len(centres)
-    refined = refine_keypoints(heatmap, keypoints_px, "log_quadratic")
+    refined = refine_keypoints(heatmap, keypoints_px)
     expected = torch.tensor(centres, dtype=refined.dtype)
     order = torch.cdist(refined, expected).argmin(dim=1)
     assert torch.equal(order.sort().values, torch.arange(len(centres)))
@@ -154,16 +154,21 @@ def test_log_quadratic_recovers_a_sub_pixel_gaussian_peak(sigma_px):
     assert float((keypoints_px - expected[order]).abs().max()) > 0.4  # the integer peak alone is not
 
 
-@pytest.mark.parametrize("method", SUBPIXEL_METHODS)
-def test_refined_keypoints_stay_within_half_a_pixel_of_their_peak(method):
+def test_refined_keypoints_stay_within_half_a_pixel_of_their_peak():
     heatmap = torch.rand(1, 50, 70, generator=torch.Generator().manual_seed(4))
-    heatmap[0, :, 0] = 1.0  # peaks on the border: their outside neighbours repeat the edge
+    heatmap[0, :, 0] = 1.0  # peaks on the border: not moved across it (nor along it: equal neighbours)
+    heatmap[0, 20:23, 30:33] = 0.0  # a peak among zeros: log 0 is clamped, not -inf
+    heatmap[0, 21, 31] = 0.5
     (keypoints_px, _), = extract_keypoints(heatmap, 2, 0.0, 0)
-    refined = refine_keypoints(heatmap[0], keypoints_px, method)
+    refined = refine_keypoints(heatmap[0], keypoints_px)
     shift = (refined - keypoints_px).abs()
-    assert float(shift.max()) <= 0.5 and bool(torch.isfinite(refined).all())
-    assert (float(shift.max()) == 0.0) == (method == "none")
+    assert 0.1 < float(shift.max()) <= 0.5 and bool(torch.isfinite(refined).all())
     assert refined.dtype == keypoints_px.dtype and refined.shape == keypoints_px.shape
+    on_border = keypoints_px[:, 0] == 0
+    assert bool(on_border.any()) and bool((refined[on_border] == keypoints_px[on_border]).all())
+    isolated = (keypoints_px == torch.tensor([31.0, 21.0])).all(dim=1)
+    assert bool((refined[isolated] == keypoints_px[isolated]).all())  # symmetric neighbours: no shift
+    assert refine_keypoints(heatmap[0], keypoints_px[:0]).shape == (0, 2)
 
 
 def test_descriptor_at_a_cell_centre_is_that_cell_and_descriptors_are_unit_length():

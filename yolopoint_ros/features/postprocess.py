@@ -72,32 +72,25 @@ def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshol
     return results
 
 
-def refine_keypoints(heatmap: torch.Tensor, keypoints_px: torch.Tensor, method: str) -> torch.Tensor:
-    """N×2 integer (u, v) peaks of an H×W heatmap -> N×2 sub-pixel positions, each within half a pixel.
+def refine_keypoints(heatmap: torch.Tensor, keypoints_px: torch.Tensor) -> torch.Tensor:
+    """N×2 integer (u, v) peaks of an H×W probability heatmap -> N×2 sub-pixel positions within half a pixel.
 
-    'quadratic': per axis the vertex of the parabola through the peak and its two neighbours; 'log_quadratic' the
-    same on log probabilities (a Gaussian peak's exact vertex); 'soft_argmax' the mean offset over the 3×3
-    square weighted by probability. Only the kept points are worked on. Neighbours beyond the map repeat the edge.
+    Per axis, the vertex of the parabola through the log probabilities of the peak and its two neighbours: exact
+    for a Gaussian peak. Only the kept points are worked on; a point on the map's edge keeps its position across it.
     """
-    if method == "none" or len(keypoints_px) == 0:
+    if len(keypoints_px) == 0:
         return keypoints_px
     height, width = heatmap.shape
     u, v = keypoints_px[:, 0].long(), keypoints_px[:, 1].long()
-    steps = torch.arange(-1, 2, device=heatmap.device)
-    rows = (v[:, None, None] + steps[None, :, None]).clamp(0, height - 1)
-    cols = (u[:, None, None] + steps[None, None, :]).clamp(0, width - 1)
-    square = heatmap[rows, cols].double()  # N×3×3, row = v offset, column = u offset
-    if method == "soft_argmax":
-        total = square.sum(dim=(1, 2)).clamp(min=1e-12)
-        offsets = torch.stack(((square.sum(1) * steps).sum(1), (square.sum(2) * steps).sum(1)), dim=1) / total[:, None]
-    else:
-        if method == "log_quadratic":
-            square = square.clamp(min=1e-12).log()
-        before = torch.stack((square[:, 1, 0], square[:, 0, 1]), dim=1)
-        at = square[:, 1, 1, None]
-        after = torch.stack((square[:, 1, 2], square[:, 2, 1]), dim=1)
-        curvature = before - 2.0 * at + after
-        offsets = torch.where(curvature < 0, 0.5 * (before - after) / curvature.clamp(max=-1e-12), 0.0)
+    steps = torch.tensor([-1, 0, 1], device=heatmap.device)
+    log_u = heatmap[v[:, None], (u[:, None] + steps).clamp(0, width - 1)].double().clamp(min=1e-12).log()
+    log_v = heatmap[(v[:, None] + steps).clamp(0, height - 1), u[:, None]].double().clamp(min=1e-12).log()
+    before = torch.stack((log_u[:, 0], log_v[:, 0]), dim=1)
+    at = torch.stack((log_u[:, 1], log_v[:, 1]), dim=1)
+    after = torch.stack((log_u[:, 2], log_v[:, 2]), dim=1)
+    curvature = before - 2.0 * at + after  # < 0 at a strict maximum
+    inside = torch.stack(((u > 0) & (u < width - 1), (v > 0) & (v < height - 1)), dim=1)
+    offsets = torch.where((curvature < 0) & inside, 0.5 * (before - after) / curvature.clamp(max=-1e-12), 0.0)
     return keypoints_px + offsets.clamp(-0.5, 0.5).to(keypoints_px.dtype)
 
 

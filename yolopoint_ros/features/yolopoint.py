@@ -121,7 +121,7 @@ class YoloPointFrontend:
         """The network's outputs for a batch -> one Features each, by config's post-processing."""
         cfg = self.config
         heatmap = keypoint_heatmap(outputs["semi"])
-        keypoints = [(refine_keypoints(image_heatmap, keypoints_px, cfg.subpixel), scores)
+        keypoints = [(refine_keypoints(image_heatmap, keypoints_px) if cfg.subpixel else keypoints_px, scores)
                      for image_heatmap, (keypoints_px, scores)
                      in zip(heatmap, extract_keypoints(heatmap, cfg.nms_radius, cfg.detection_threshold,
                                                        cfg.remove_borders, cfg.max_keypoints,

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from yolopoint_ros.errors import ConfigError
 
 RESIZE_MODES = ("crop", "pad")
-SUBPIXEL_METHODS = ("none", "quadratic", "log_quadratic", "soft_argmax")  # features/postprocess.refine_keypoints
 # How the network runs (model/optimize.py). 'auto' = the fastest correct one measured in bench/README.md:
 # onnx on CPU when onnxruntime is installed, else fused (BatchNorm folded into the convolutions). openvino_bf16
 # (OpenVINO, bfloat16 on CPUs that have it) is faster but not within fp32 tolerance: an option only.
@@ -33,7 +32,7 @@ class YoloPointConfig:
     nms_radius: int = 4  # px; a kept point suppresses its (2r+1)×(2r+1) square
     remove_borders: int = 4  # px; points this close to the image border are dropped
     max_keypoints: int = -1  # best-scoring points kept per image; -1 keeps all
-    subpixel: str = "none"  # one of SUBPIXEL_METHODS: sub-pixel position of each kept heatmap peak
+    subpixel: bool = False  # each kept peak moved to its sub-pixel position (postprocess.refine_keypoints)
     conf_thres_box: float = 0.4  # objectness × class score to keep a box
     iou_thres_box: float = 0.45  # boxes overlapping a better one by more than this IoU are dropped
     agnostic_nms: bool = True  # box NMS across classes (True in the KITTI inference config)
@@ -56,10 +55,6 @@ class YoloPointConfig:
         if self.resize_mode not in RESIZE_MODES:
             raise ConfigError(
                 f"YoloPointConfig.resize_mode={self.resize_mode!r} is unknown: use one of {', '.join(RESIZE_MODES)}"
-            )
-        if self.subpixel not in SUBPIXEL_METHODS:
-            raise ConfigError(
-                f"YoloPointConfig.subpixel={self.subpixel!r} is unknown: use one of {', '.join(SUBPIXEL_METHODS)}"
             )
         if self.backend not in BACKENDS:
             raise ConfigError(f"YoloPointConfig.backend={self.backend!r} is unknown: use one of {', '.join(BACKENDS)}")

@@ -6,7 +6,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from yolopoint_ros.features.yolopoint_config import BACKENDS, RESIZE_MODES, SUBPIXEL_METHODS
+from yolopoint_ros.features.yolopoint_config import BACKENDS, RESIZE_MODES
 from yolopoint_ros.features.yolopoint_config import DEFAULTS as YOLOPOINT_DEFAULTS
 from yolopoint_ros.vo.config import VOConfig
 
@@ -146,8 +146,8 @@ YOLOPOINT_PARAMS: tuple[ParamSpec, ...] = (
     _yolopoint("nms_radius", "yolopoint: keypoint NMS radius (px)", 0, 64),
     _yolopoint("remove_borders", "yolopoint: points this close to the border are dropped (px)", 0, 256),
     _yolopoint("max_keypoints", "yolopoint: best points kept per image; -1 keeps all", -1, 100000),
-    _yolopoint("subpixel", "yolopoint: sub-pixel keypoint position from the heatmap around each kept peak",
-               choices=SUBPIXEL_METHODS),
+    _yolopoint("subpixel", "yolopoint: each kept heatmap peak moved to its sub-pixel position (a parabola "
+               "through the log heatmap and its neighbours, per axis)"),
     _yolopoint("conf_thres_box", "yolopoint: objectness x class score to keep a box", 0.0, 1.0),
     _yolopoint("iou_thres_box", "yolopoint: box NMS IoU threshold", 0.0, 1.0),
     _yolopoint("agnostic_nms", "yolopoint: box NMS across classes"),
