@@ -1,6 +1,7 @@
 """YOLOPoint outputs -> keypoints, descriptors and boxes: small torch functions that stay on the model's device.
 
-Keypoints follow the SuperPoint protocol (softmax, depth-to-space, greedy NMS, threshold, border, top-k);
+Keypoints follow the SuperPoint protocol (softmax, depth-to-space, greedy NMS, threshold, border, top-k), optionally
+moved to sub-pixel positions (`refine_keypoints`);
 boxes follow YOLOv5's non_max_suppression, written without torchvision.
 """
 
