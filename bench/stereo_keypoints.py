@@ -185,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {}
     for item in args.vo:
         name, _, text = item.partition("=")
+        if not hasattr(VOConfig(), name):
+            parser.error(f"--vo {item!r}: NAME must be a VOConfig field, e.g. pnp_reprojection_px")
         kind = type(getattr(VOConfig(), name))
         overrides[name] = text.lower() == "true" if kind is bool else kind(text)
     config = VOConfig(**overrides)
