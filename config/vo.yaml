@@ -111,6 +111,8 @@ yolopoint_vo:
       remove_borders: 4
       # best points kept per image; -1 keeps all
       max_keypoints: -1
+      # each kept heatmap peak moved to its sub-pixel position (a parabola through the log heatmap and its neighbours, per axis)
+      subpixel: false
       # objectness x class score to keep a box; -1 = from the weights
       conf_thres_box: -1.0
       # box NMS IoU threshold

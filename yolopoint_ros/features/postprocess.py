@@ -1,6 +1,7 @@
 """YOLOPoint outputs -> keypoints, descriptors and boxes: small torch functions that stay on the model's device.
 
-Keypoints follow the SuperPoint protocol (softmax, depth-to-space, greedy NMS, threshold, border, top-k);
+Keypoints follow the SuperPoint protocol (softmax, depth-to-space, greedy NMS, threshold, border, top-k), optionally
+moved to sub-pixel positions (`refine_keypoints`);
 boxes follow YOLOv5's non_max_suppression, written without torchvision.
 """
 
@@ -70,6 +71,28 @@ def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshol
         keypoints_px = torch.stack((xs[chosen][order], ys[chosen][order]), dim=1).float()
         results.append((keypoints_px, point_scores))
     return results
+
+
+def refine_keypoints(heatmap: torch.Tensor, keypoints_px: torch.Tensor) -> torch.Tensor:
+    """N×2 integer (u, v) peaks of an H×W probability heatmap -> N×2 sub-pixel positions within half a pixel.
+
+    Per axis, the vertex of the parabola through the log probabilities of the peak and its two neighbours: exact
+    for a Gaussian peak. Only the kept points are worked on; a point on the map's edge keeps its position across it.
+    """
+    if len(keypoints_px) == 0:
+        return keypoints_px
+    height, width = heatmap.shape
+    u, v = keypoints_px[:, 0].long(), keypoints_px[:, 1].long()
+    steps = torch.tensor([-1, 0, 1], device=heatmap.device)
+    log_u = heatmap[v[:, None], (u[:, None] + steps).clamp(0, width - 1)].double().clamp(min=1e-12).log()
+    log_v = heatmap[(v[:, None] + steps).clamp(0, height - 1), u[:, None]].double().clamp(min=1e-12).log()
+    before = torch.stack((log_u[:, 0], log_v[:, 0]), dim=1)
+    at = torch.stack((log_u[:, 1], log_v[:, 1]), dim=1)
+    after = torch.stack((log_u[:, 2], log_v[:, 2]), dim=1)
+    curvature = before - 2.0 * at + after  # < 0 at a strict maximum
+    inside = torch.stack(((u > 0) & (u < width - 1), (v > 0) & (v < height - 1)), dim=1)
+    offsets = torch.where((curvature < 0) & inside, 0.5 * (before - after) / curvature.clamp(max=-1e-12), 0.0)
+    return keypoints_px + offsets.clamp(-0.5, 0.5).to(keypoints_px.dtype)
 
 
 def greedy_nms(heatmap: torch.Tensor, index: torch.Tensor, scores: torch.Tensor, radius: int) -> torch.Tensor:

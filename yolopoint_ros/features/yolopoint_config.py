@@ -33,6 +33,7 @@ class YoloPointConfig:
     nms_radius: int = 4  # px; a kept point suppresses its (2r+1)×(2r+1) square
     remove_borders: int = 4  # px; points this close to the image border are dropped
     max_keypoints: int = -1  # best-scoring points kept per image; -1 keeps all
+    subpixel: bool = False  # each kept peak moved to its sub-pixel position (postprocess.refine_keypoints)
     conf_thres_box: float = 0.4  # objectness × class score to keep a box
     iou_thres_box: float = 0.45  # boxes overlapping a better one by more than this IoU are dropped
     agnostic_nms: bool = True  # box NMS across classes (True in the KITTI inference config)

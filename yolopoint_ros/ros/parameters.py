@@ -162,6 +162,8 @@ YOLOPOINT_PARAMS: tuple[ParamSpec, ...] = (
     _yolopoint("nms_radius", "yolopoint: keypoint NMS radius (px)", 0, 64),
     _yolopoint("remove_borders", "yolopoint: points this close to the border are dropped (px)", 0, 256),
     _yolopoint("max_keypoints", "yolopoint: best points kept per image; -1 keeps all", -1, 100000),
+    _yolopoint("subpixel", "yolopoint: each kept heatmap peak moved to its sub-pixel position (a parabola "
+               "through the log heatmap and its neighbours, per axis)"),
     _yolopoint("conf_thres_box", "yolopoint: objectness x class score to keep a box", 0.0, 1.0),
     _yolopoint("iou_thres_box", "yolopoint: box NMS IoU threshold", 0.0, 1.0),
     _yolopoint("agnostic_nms", "yolopoint: box NMS across classes"),
