@@ -10,6 +10,7 @@ from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.data.poses import read_poses
 from yolopoint_ros.eval.detection import evaluate_detections
+from yolopoint_ros.eval.trajectory_metrics import frame_to_frame_errors, rmse
 from yolopoint_ros.features.factory import DEFAULT_FRONTEND, make_frontend
 from yolopoint_ros.model import load_checkpoint
 from yolopoint_ros.model.weights import BUNDLED_WEIGHTS, resolve_weights
@@ -22,6 +23,12 @@ MIN_CAR_HEIGHT_PX = 25  # detection_eval's --min-height: smaller boxes are not s
 CAR_RECALL_MIN = 0.5
 MIN_KEYPOINTS = 200
 MAX_DRIFT_M = 0.25
+# Where the paper says learned keypoints should win: 40 frames (93 m) of held-out `highway` seed 45, stereo. Measured
+# frame-to-frame translation error (RMSE, kitti_eval's rpe_trans_m): bundled YOLOPoint-N 0.077 m, ORB 0.177 m
+# (0.44x: ORB's median step is as good, a few of its steps fail on the rails; t_rel over the 300 frames of that seed
+# 1.51 against 6.00 %, README model card).
+HIGHWAY_FRAMES = 40
+MAX_STEP_ERROR_VS_ORB = 0.7
 
 
 def test_the_bundled_checkpoint_is_a_small_official_layout_yolopoint_n():
@@ -68,3 +75,17 @@ def test_vo_offline_runs_the_bundled_model_by_default(held_out, tmp_path, capsys
     assert poses.shape == (HELD_OUT_FRAMES, 4, 4)
     drift = np.linalg.norm(poses[-1, :3, 3] - gt[-1, :3, 3])
     assert drift < MAX_DRIFT_M, drift
+
+
+def test_on_a_held_out_highway_it_beats_orb(tmp_path):
+    assert kitti_synth.main([str(tmp_path), "--frames", str(HIGHWAY_FRAMES), "--seed", "45",
+                             "--scenario", "highway"]) == 0
+    sequence = tmp_path / "sequences" / "00"
+    gt = read_poses(tmp_path / "poses" / "00.txt")
+    step_error_m = {}
+    for frontend in ("yolopoint", "orb"):
+        trajectory = tmp_path / f"{frontend}.txt"
+        assert vo_offline.main([str(sequence), "--output", str(trajectory), "--frontend", frontend,
+                                "--no-progress"]) == 0
+        step_error_m[frontend] = rmse(frame_to_frame_errors(gt, read_poses(trajectory))[0])
+    assert step_error_m["yolopoint"] <= MAX_STEP_ERROR_VS_ORB * step_error_m["orb"], step_error_m
