@@ -13,9 +13,10 @@ from yolopoint_ros.errors import ConfigError
 
 RESIZE_MODES = ("crop", "pad")
 # How the network runs (model/optimize.py). 'auto' = the fastest correct one measured in bench/README.md:
-# onnx on CPU when onnxruntime is installed, else fused (BatchNorm folded into the convolutions). openvino_bf16
-# (OpenVINO, bfloat16 on CPUs that have it) is faster but not within fp32 tolerance: an option only.
-BACKENDS = ("auto", "eager", "fused", "channels_last", "onnx", "openvino_bf16")
+# onnx on CPU when onnxruntime is installed, else fused (BatchNorm folded into the convolutions). onnx_int8 (ONNX
+# Runtime, int8 weights and activations calibrated on synthetic frames) and openvino_bf16 (OpenVINO, bfloat16 on
+# CPUs that have it) are faster but not within fp32 tolerance: options only.
+BACKENDS = ("auto", "eager", "fused", "channels_last", "onnx", "onnx_int8", "openvino_bf16")
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ class YoloPointConfig:
     max_det: int = 1000  # boxes kept per image
     resize_mode: str = "crop"  # 'crop': official centre crop to multiples of 32; 'pad': pad bottom/right
     fp16: bool = False  # half-precision network on CUDA (ignored on CPU)
-    backend: str = "auto"  # one of BACKENDS; all but openvino_bf16 give eager's outputs within fp32 tolerance
+    backend: str = "auto"  # one of BACKENDS; all but onnx_int8 and openvino_bf16 match eager within fp32 tolerance
 
     def __post_init__(self) -> None:
         for name in ("detection_threshold", "conf_thres_box", "iou_thres_box"):

@@ -1,4 +1,5 @@
-"""Inference-only forms of a YOLOPoint network: BatchNorm folded into the convolutions, channels_last, ONNX Runtime.
+"""Inference-only forms of a YOLOPoint network: BatchNorm folded into the convolutions, channels_last, ONNX Runtime
+(float32, or int8 by model/quantize.py), OpenVINO bfloat16.
 
 Each takes a trained YOLOPoint and returns a module x -> {semi, desc, objects} with its eval-mode outputs;
 the model handed in is never changed. Names of `BACKENDS` are in features/yolopoint_config.py (torch-free).
@@ -21,6 +22,7 @@ from yolopoint_ros.data.atomic import atomic_path
 from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.model.blocks import Conv
 from yolopoint_ros.model.network import YOLOPoint
+from yolopoint_ros.model.quantize import calibration_inputs, int8_name, quantize_int8
 from yolopoint_ros.model.weights import default_cache_dir
 
 ONNX_OUTPUTS = ("semi", "desc", "objects")
@@ -91,12 +93,18 @@ class OnnxNetwork(_NetworkWrapper):
     exported. `keypoints` runs a second graph cut from the first (`semi` and `desc` only, no detector). The
     exports are cached under `cache_dir` by a hash of the weights, so a restart skips them. `network` (the
     fused torch copy) is kept for its attributes and parameters only; it is not run.
+
+    With int8, both graphs are the int8 form of the export (model/quantize.py; backend 'onnx_int8'): not within
+    test_optimize's fp32 tolerance, its effect on keypoints, descriptors, boxes and VO accuracy is measured in
+    bench/README.md; an option, never `auto`.
     """
 
-    def __init__(self, model: YOLOPoint, threads: int | None = None, cache_dir: str | os.PathLike | None = None):
+    def __init__(self, model: YOLOPoint, threads: int | None = None, cache_dir: str | os.PathLike | None = None,
+                 int8: bool = False):
         super().__init__()
         if not onnx_available():
-            raise ConfigError("backend 'onnx' needs onnxruntime and onnx: pip install onnxruntime onnx (the "
+            backend = "onnx_int8" if int8 else "onnx"
+            raise ConfigError(f"backend {backend!r} needs onnxruntime and onnx: pip install onnxruntime onnx (the "
                               "package's `onnx` extra), or use backend 'fused'")
         import onnxruntime
 
@@ -112,7 +120,7 @@ class OnnxNetwork(_NetworkWrapper):
         def session(path: Path):
             return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
 
-        self.session, self.keypoint_session = _load_onnx(self.network, cache_dir, session)
+        self.session, self.keypoint_session = _load_onnx(self.network, cache_dir, session, int8)
 
     def forward(self, x: torch.Tensor) -> dict:
         semi, desc, decoded = self.session.run(None, {"image": _numpy_input(x)})
@@ -164,31 +172,40 @@ def _numpy_input(x: torch.Tensor):
     return x.detach().cpu().float().numpy()
 
 
-def _load_onnx(network: YOLOPoint, cache_dir: str | os.PathLike | None, load):
+def _load_onnx(network: YOLOPoint, cache_dir: str | os.PathLike | None, load, int8: bool = False):
     """(load(whole network's ONNX file), load(its keypoint graph's)), from the cache (exported when absent)."""
     try:
-        full, keypoints = cached_onnx(network, Path(cache_dir) if cache_dir else default_cache_dir() / "onnx")
+        full, keypoints = cached_onnx(network, Path(cache_dir) if cache_dir else default_cache_dir() / "onnx", int8)
         return load(full), load(keypoints)
     except OSError:  # no writable cache (e.g. a read-only home): export for this process only
         with tempfile.TemporaryDirectory() as tmp:
             full, keypoints = Path(tmp) / "yolopoint.onnx", Path(tmp) / "yolopoint_keypoints.onnx"
             export_onnx(network, full)
+            if int8:
+                full, source = Path(tmp) / "yolopoint_int8.onnx", full
+                quantize_int8(source, full, calibration_inputs())
             cut_keypoint_graph(full, keypoints)
             return load(full), load(keypoints)
 
 
-def cached_onnx(model: YOLOPoint, cache_dir: Path) -> tuple[Path, Path]:
+def cached_onnx(model: YOLOPoint, cache_dir: Path, int8: bool = False) -> tuple[Path, Path]:
     """The ONNX files of `model` in `cache_dir` (the whole network, and its keypoint graph), exported
-    (atomically) when absent; named by a weights hash."""
+    (atomically) when absent; named by a weights hash. With int8, those of its int8 form (quantized from the
+    export when absent, model/quantize.py)."""
     digest = hashlib.sha256(f"{torch.__version__} opset {ONNX_OPSET} {model.variant}".encode())
     for name, tensor in model.state_dict().items():
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     target = cache_dir / f"yolopoint_{model.variant}_{digest.hexdigest()[:16]}.onnx"
-    keypoints = target.with_name(f"{target.stem}_keypoints.onnx")
     if not target.is_file():
         with atomic_path(target) as tmp:
             export_onnx(model, tmp)
+    if int8:
+        source, target = target, int8_name(target)
+        if not target.is_file():
+            with atomic_path(target) as tmp:
+                quantize_int8(source, tmp, calibration_inputs())
+    keypoints = target.with_name(f"{target.stem}_keypoints.onnx")
     if not keypoints.is_file():
         with atomic_path(keypoints) as tmp:
             cut_keypoint_graph(target, tmp)
@@ -256,12 +273,11 @@ def prepare_network(model: YOLOPoint, backend: str, device: torch.device) -> nn.
         return fuse_batchnorm(model)
     if backend == "channels_last":
         return ChannelsLast(model)
-    if backend == "onnx":
-        if device.type != "cpu":
-            raise ConfigError(f"backend 'onnx' runs on the CPU only, but device is {device}: use backend 'fused'")
-        return OnnxNetwork(model)
+    if backend in ("onnx", "onnx_int8", "openvino_bf16") and device.type != "cpu":
+        raise ConfigError(f"backend {backend!r} runs on the CPU only, but device is {device}: use backend 'fused'")
+    if backend in ("onnx", "onnx_int8"):
+        return OnnxNetwork(model, int8=backend == "onnx_int8")
     if backend == "openvino_bf16":
-        if device.type != "cpu":
-            raise ConfigError(f"backend {backend!r} runs on the CPU only, but device is {device}: use backend 'fused'")
         return OpenvinoNetwork(model)
-    raise ConfigError(f"backend {backend!r} is unknown: use auto, eager, fused, channels_last, onnx or openvino_bf16")
+    raise ConfigError(f"backend {backend!r} is unknown: use auto, eager, fused, channels_last, onnx, onnx_int8 or "
+                      "openvino_bf16")
