@@ -1,5 +1,8 @@
 """Inference backends (model/optimize.py) give the eager fp32 network's outputs, and the CPU NMS fast path is exact."""
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -21,6 +24,7 @@ from yolopoint_ros.model.optimize import (
     openvino_available,
     prepare_network,
 )
+from yolopoint_ros.model.quantize import FLOAT_HEADS
 
 BACKENDS = ["fused", "channels_last"] + (["onnx"] if onnx_available() else [])
 # Tolerances against eager fp32 (the promise of YoloPointConfig.backend). Measured on this model: semi and desc
@@ -199,3 +203,37 @@ def test_onnx_frontend_leaves_torch_thread_count_as_it_found_it(frontends, image
     threads = torch.get_num_threads()
     frontends["onnx"].detect([image, image])
     assert torch.get_num_threads() == threads
+
+
+
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+def test_onnx_int8_stays_near_the_eager_fp32_reference_with_float_heads(model, frontends, image):
+    # Measured on this model: all keypoints found again within 0.5 px, descriptor cosines >= 0.99993, raw box
+    # corners within 0.5 px. The bundled N on KITTI-size frames: 83-90 % of keypoints within 0.5 px, cosines
+    # >= 0.986, boxes within ~1 px (bench/README.md), hence the tolerances of openvino_bf16's test.
+    int8 = YoloPointFrontend(model, KITTI_CLASSES, YoloPointConfig(backend="onnx_int8"), device="cpu")
+    right = image[:, ::-1].copy()
+    reference = frontends["eager"].detect([image, right])
+    left_features, right_features = int8.detect([image, right], boxes=[True, False])
+    assert_same_features(reference[0], left_features, keypoints_found=0.9, descriptor_cosine=0.99)
+    assert_same_features(reference[1], right_features, keypoints_found=0.9, descriptor_cosine=0.99)
+    x, _ = preprocess(image, "mono8")
+    with torch.inference_mode():
+        eager, other = frontends["eager"].model(x), int8.model(x)
+    torch.testing.assert_close(other["objects"][0][..., :4], eager["objects"][0][..., :4], atol=2.0, rtol=0.02)
+
+    # What runs is int8 where it should be: every convolution but the heads' last ones has int8 weights.
+    import onnx
+
+    (graph,) = [path for path in Path(os.environ["YOLOPOINT_WEIGHTS_DIR"], "onnx").glob("*_int8_*.onnx")
+                if not path.stem.endswith("_keypoints")]
+    weights = {init.name: init.data_type for init in onnx.load(graph).graph.initializer}
+    nodes = {node.output[0]: node for node in onnx.load(graph).graph.node}
+    for conv in (node for node in nodes.values() if node.op_type == "Conv"):
+        weight = nodes.get(conv.input[1])
+        int8_weight = weight is not None and weight.op_type == "DequantizeLinear" and \
+            weights[weight.input[0]] == onnx.TensorProto.INT8
+        assert int8_weight != any(head in conv.name for head in FLOAT_HEADS), conv.name
+    stamp = graph.stat().st_mtime_ns
+    OnnxNetwork(model, int8=True)
+    assert graph.stat().st_mtime_ns == stamp  # cached: not quantized again

@@ -72,5 +72,4 @@ def quantize_int8(source: str | os.PathLike, path: str | os.PathLike, inputs: np
 
     quantize_static(os.fspath(source), os.fspath(path), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                    nodes_to_exclude=float_nodes(onnx.load(os.fspath(source)).graph),
-                    extra_options={"CalibMaxIntermediateOutputs": 1})  # ranges merged per frame: bounded memory
+                    nodes_to_exclude=float_nodes(onnx.load(os.fspath(source)).graph))

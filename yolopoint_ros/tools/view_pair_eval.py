@@ -4,6 +4,7 @@ sequences. Matches are the VO's (mutual nearest neighbours under its distance li
 is correct when the first keypoint, carried over by depth and pose, lands within --epsilon px of the second.
 
   view_pair_eval SYNTH/sequences/00 SYNTH/sequences/01 [--frontend yolopoint --frontend orb] [--weights W]
+                 [--yolopoint NAME=VALUE]
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.errors import ConfigError, YolopointError
 from yolopoint_ros.features.base import Frontend
 from yolopoint_ros.features.factory import FRONTENDS, make_frontend
+from yolopoint_ros.features.yolopoint_config import parse_settings
 from yolopoint_ros.train.correspondence import VIEW_KINDS, Views, check_views, sequence_views
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.matching import match_features
@@ -71,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="frontend to evaluate, repeat for more rows (default: yolopoint, orb and sift)")
     parser.add_argument("--weights", help="YOLOPoint checkpoint (default: the bundled one)")
     parser.add_argument("--device", default="auto", help="torch device for yolopoint: auto, cpu, cuda")
+    parser.add_argument("--yolopoint", action="append", metavar="NAME=VALUE",
+                        help="a YOLOPoint frontend setting, as vo_offline's (e.g. backend=onnx_int8); repeat for more")
     parser.add_argument("--every", type=int, default=4, help="first frame of a pair every N frames (4)")
     parser.add_argument("--gap", type=int, default=2, help="frames between the views of a temporal pair (2)")
     parser.add_argument("--epsilon", type=float, default=3.0, help="correct within this many pixels (3)")
@@ -85,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
                 check_views(sequence, kind)
         results = []
         for name in args.frontend or ["yolopoint", "orb", "sift"]:
-            frontend = make_frontend(name, weights=args.weights, device=args.device)
+            frontend = make_frontend(name, weights=args.weights, device=args.device,
+                                     yolopoint_settings=parse_settings(args.yolopoint))
             for kind in VIEW_KINDS:
                 results.append(summary(name, kind, evaluate(frontend, sequences, kind, args.every, args.gap,
                                                             args.epsilon)))
