@@ -306,6 +306,8 @@ def main(argv: list[str] | None = None) -> int:
             frontends[label] = (make_frontend("yolopoint", yolopoint_settings={"backend": backend}) if variant == "n"
                                 else YoloPointFrontend(copy.deepcopy(model), KITTI_CLASSES,
                                                        dataclasses.replace(RANDOM_NET, backend=backend), device))
+    if "n" in models and onnx_available():
+        frontends["yolopoint-n onnx_int8"] = make_frontend("yolopoint", yolopoint_settings={"backend": "onnx_int8"})
     if "n" in models and openvino_available():
         try:
             frontends["yolopoint-n openvino_bf16"] = make_frontend("yolopoint",

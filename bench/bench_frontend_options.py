@@ -1,5 +1,6 @@
 """The bundled YOLOPoint-N's stereo frontend per option, in one process, interleaved: the default, the right image
-through the keypoint part only (what `stereo_right_boxes: false` asks of it) and `openvino_bf16` where available.
+through the keypoint part only (what `stereo_right_boxes: false` asks of it), `onnx_int8` and `openvino_bf16` where
+available.
 With --baseline-source DIR, also "before": the same frontend with DIR's keypoint post-processing
 (`features/postprocess.extract_keypoints` of another checkout, e.g. `git worktree add DIR <commit>`) in place of
 this tree's. On a loaded machine this resolves what separate runs cannot: every arm sees the same load.
@@ -22,7 +23,7 @@ import yolopoint_ros.features.yolopoint as yolopoint_module
 from yolopoint_ros.data.synth.world import build_world
 from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.factory import make_frontend
-from yolopoint_ros.model.optimize import openvino_available
+from yolopoint_ros.model.optimize import onnx_available, openvino_available
 
 
 def baseline_extract(source: Path):
@@ -51,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
         arms["before (baseline's keypoint NMS)"] = (default, None, baseline_extract(args.baseline_source))
     arms["default"] = (default, None, ours)
     arms["right image: keypoints only"] = (default, [True, False], ours)
+    if onnx_available():
+        int8 = make_frontend("yolopoint", yolopoint_settings={"backend": "onnx_int8"})
+        arms["onnx_int8"] = (int8, None, ours)
+        arms["onnx_int8, right image: keypoints only"] = (int8, [True, False], ours)
     if openvino_available():
         try:
             bf16 = make_frontend("yolopoint", yolopoint_settings={"backend": "openvino_bf16"})

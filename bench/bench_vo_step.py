@@ -24,7 +24,7 @@ from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.classical import OrbFrontend, SiftFrontend
 from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
-from yolopoint_ros.model.optimize import openvino_available
+from yolopoint_ros.model.optimize import onnx_available, openvino_available
 from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
@@ -84,10 +84,13 @@ def main(argv: list[str] | None = None) -> int:
                 make_frontend("yolopoint", device=args.device) if variant == "n"
                 else YoloPointFrontend(benchmark_model(variant, first), KITTI_CLASSES, RANDOM_NET, device=args.device))
         # The bundled N's options: the right image without boxes (stereo_right_boxes false; the same frontend,
-        # so only stereo rows differ), and the bfloat16 OpenVINO backend where the CPU and runtime have it.
+        # so only stereo rows differ), onnx_int8, and the bfloat16 OpenVINO backend where the CPU and runtime have it.
         settings = {"yolopoint-n right: keypoints only": {"stereo_right_boxes": False}}
         if "n" in args.variants and args.device == "cpu":
             frontends["yolopoint-n right: keypoints only"] = frontends["yolopoint-n"]
+            if onnx_available():
+                frontends["yolopoint-n onnx_int8"] = make_frontend("yolopoint",
+                                                                   yolopoint_settings={"backend": "onnx_int8"})
             if openvino_available():
                 try:
                     frontends["yolopoint-n openvino_bf16"] = make_frontend(

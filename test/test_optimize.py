@@ -19,12 +19,13 @@ from yolopoint_ros.model.optimize import (
     ChannelsLast,
     OnnxNetwork,
     default_backend,
+    export_onnx,
     fuse_batchnorm,
     onnx_available,
     openvino_available,
     prepare_network,
 )
-from yolopoint_ros.model.quantize import FLOAT_HEADS
+from yolopoint_ros.model.quantize import FLOAT_HEADS, inline_shared_initializers
 
 BACKENDS = ["fused", "channels_last"] + (["onnx"] if onnx_available() else [])
 # Tolerances against eager fp32 (the promise of YoloPointConfig.backend). Measured on this model: semi and desc
@@ -237,3 +238,18 @@ def test_onnx_int8_stays_near_the_eager_fp32_reference_with_float_heads(model, f
     stamp = graph.stat().st_mtime_ns
     OnnxNetwork(model, int8=True)
     assert graph.stat().st_mtime_ns == stamp  # cached: not quantized again
+
+
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+def test_shared_initializers_become_conv_biases_the_quantizer_can_read(tmp_path):
+    import onnx
+
+    fresh = fuse_batchnorm(build_model("n").eval())  # default BatchNorm: equal (zero) biases, shared on export
+    export_onnx(fresh, tmp_path / "fresh.onnx")
+    graph = onnx.load(tmp_path / "fresh.onnx").graph
+    assert any(node.op_type == "Identity" for node in graph.node)
+    inline_shared_initializers(graph)
+    initializers = {tensor.name for tensor in graph.initializer}
+    assert not any(node.op_type == "Identity" for node in graph.node)
+    assert all(conv.input[2] in initializers for conv in graph.node if conv.op_type == "Conv" and len(conv.input) == 3)
+    onnx.checker.check_model(onnx.helper.make_model(graph, opset_imports=[onnx.helper.make_opsetid("", 17)]))

@@ -57,6 +57,23 @@ def float_nodes(graph) -> list[str]:
     return names
 
 
+def inline_shared_initializers(graph) -> None:
+    """Replace each Identity of an initializer by a copy of it under the Identity's output name.
+
+    The exporter shares equal tensors (e.g. the zero biases of an untrained network) through Identity nodes; the
+    quantizer needs every Conv's bias as an initializer, and a Conv without one is left unfused in float32.
+    """
+    import onnx
+
+    initializers = {tensor.name: tensor for tensor in graph.initializer}
+    for node in [node for node in graph.node if node.op_type == "Identity" and node.input[0] in initializers]:
+        tensor = onnx.TensorProto()
+        tensor.CopyFrom(initializers[node.input[0]])
+        tensor.name = node.output[0]
+        graph.initializer.append(tensor)
+        graph.node.remove(node)
+
+
 def quantize_int8(source: str | os.PathLike, path: str | os.PathLike, inputs: np.ndarray) -> None:
     """Write the int8 (QDQ) form of the exported network at `source` to `path`, calibrated on `inputs`."""
     import onnx
@@ -70,6 +87,8 @@ def quantize_int8(source: str | os.PathLike, path: str | os.PathLike, inputs: np
             batch = next(self.batches, None)
             return None if batch is None else {"image": batch}
 
-    quantize_static(os.fspath(source), os.fspath(path), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
+    model = onnx.load(os.fspath(source))
+    inline_shared_initializers(model.graph)
+    quantize_static(model, os.fspath(path), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                    nodes_to_exclude=float_nodes(onnx.load(os.fspath(source)).graph))
+                    nodes_to_exclude=float_nodes(model.graph))
