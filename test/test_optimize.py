@@ -19,7 +19,6 @@ from yolopoint_ros.model.optimize import (
     ChannelsLast,
     OnnxNetwork,
     default_backend,
-    export_onnx,
     fuse_batchnorm,
     onnx_available,
     openvino_available,
@@ -241,15 +240,31 @@ def test_onnx_int8_stays_near_the_eager_fp32_reference_with_float_heads(model, f
 
 
 @pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
-def test_shared_initializers_become_conv_biases_the_quantizer_can_read(tmp_path):
+def test_shared_initializers_become_conv_biases_the_quantizer_can_read():
+    # The exporter's form of equal tensors (an untrained network's zero biases): one initializer, Identity copies.
     import onnx
+    import onnxruntime
+    from onnx import TensorProto, helper, numpy_helper
 
-    fresh = fuse_batchnorm(build_model("n").eval())  # default BatchNorm: equal (zero) biases, shared on export
-    export_onnx(fresh, tmp_path / "fresh.onnx")
-    graph = onnx.load(tmp_path / "fresh.onnx").graph
-    assert any(node.op_type == "Identity" for node in graph.node)
-    inline_shared_initializers(graph)
-    initializers = {tensor.name for tensor in graph.initializer}
-    assert not any(node.op_type == "Identity" for node in graph.node)
-    assert all(conv.input[2] in initializers for conv in graph.node if conv.op_type == "Conv" and len(conv.input) == 3)
-    onnx.checker.check_model(onnx.helper.make_model(graph, opset_imports=[onnx.helper.make_opsetid("", 17)]))
+    rng = np.random.default_rng(0)
+    weight = numpy_helper.from_array(rng.standard_normal((4, 4, 3, 3)).astype(np.float32), "weight")
+    bias = numpy_helper.from_array(rng.standard_normal(4).astype(np.float32), "bias")
+    nodes = [helper.make_node("Identity", ["bias"], ["bias_a"]), helper.make_node("Identity", ["bias"], ["bias_b"]),
+             helper.make_node("Conv", ["image", "weight", "bias_a"], ["hidden"], pads=[1, 1, 1, 1]),
+             helper.make_node("Conv", ["hidden", "weight", "bias_b"], ["out"], pads=[1, 1, 1, 1])]
+    image, out = (helper.make_tensor_value_info(name, TensorProto.FLOAT, [1, 4, 8, 8]) for name in ("image", "out"))
+    graph = helper.make_graph(nodes, "shared", [image], [out], [weight, bias])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    x = rng.random((1, 4, 8, 8), np.float32)
+
+    def run(m):
+        session = onnxruntime.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"])
+        return session.run(None, {"image": x})[0]
+
+    before = run(model)
+    inline_shared_initializers(model.graph)
+    onnx.checker.check_model(model)
+    initializers = {tensor.name for tensor in model.graph.initializer}
+    assert [node.op_type for node in model.graph.node] == ["Conv", "Conv"]
+    assert all(conv.input[2] in initializers for conv in model.graph.node)
+    np.testing.assert_array_equal(run(model), before)
