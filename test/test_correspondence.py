@@ -194,3 +194,6 @@ def test_view_pair_eval_scores_true_views_and_not_mismatched_ones(rendered_seque
     right, mismatched = score_views(orb, true), score_views(orb, wrong)
     assert mismatched.correct < 0.2 * right.correct
     assert view_pair_eval.main([str(Path(sequence_dir).parent / "missing"), "--frontend", "orb"]) == 2
+    # --yolopoint settings are checked like vo_offline's: an unknown one is a one-line error naming the fix.
+    assert view_pair_eval.main([sequence_dir, "--frontend", "orb", "--yolopoint", "backend"]) == 2
+    assert "write NAME=VALUE" in capsys.readouterr().err
