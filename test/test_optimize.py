@@ -131,6 +131,20 @@ def assert_same_features(reference, features, keypoints_found=KEYPOINTS_FOUND, d
     assert cosines.min() >= descriptor_cosine
 
 
+def assert_near_eager_stereo(frontends, frontend, image):
+    """The stereo call (boxes for the left image only) of a reduced-precision backend near eager fp32: 90 % of
+    the keypoints within KEYPOINT_PX, descriptor cosines >= 0.99, raw box corners within 2 px."""
+    right = image[:, ::-1].copy()
+    reference = frontends["eager"].detect([image, right])
+    left_features, right_features = frontend.detect([image, right], boxes=[True, False])
+    assert_same_features(reference[0], left_features, keypoints_found=0.9, descriptor_cosine=0.99)
+    assert_same_features(reference[1], right_features, keypoints_found=0.9, descriptor_cosine=0.99)
+    x, _ = preprocess(image, "mono8")
+    with torch.inference_mode():
+        eager, other = frontends["eager"].model(x), frontend.model(x)
+    torch.testing.assert_close(other["objects"][0][..., :4], eager["objects"][0][..., :4], atol=2.0, rtol=0.02)
+
+
 @pytest.mark.skipif(not openvino_available(), reason="openvino/onnx not installed (the `openvino` extra)")
 def test_openvino_bf16_stays_near_the_eager_fp32_reference(model, frontends, image):
     # bfloat16 keeps 8 mantissa bits: on the bundled model and KITTI-size frames 98 % of keypoints were found
@@ -139,15 +153,7 @@ def test_openvino_bf16_stays_near_the_eager_fp32_reference(model, frontends, ima
         bf16 = YoloPointFrontend(model, KITTI_CLASSES, YoloPointConfig(backend="openvino_bf16"), device="cpu")
     except ConfigError as error:
         pytest.skip(str(error))  # a CPU without bfloat16 instructions
-    right = image[:, ::-1].copy()
-    reference = frontends["eager"].detect([image, right])
-    left_features, right_features = bf16.detect([image, right], boxes=[True, False])
-    assert_same_features(reference[0], left_features, keypoints_found=0.9, descriptor_cosine=0.99)
-    assert_same_features(reference[1], right_features, keypoints_found=0.9, descriptor_cosine=0.99)
-    x, _ = preprocess(image, "mono8")
-    with torch.inference_mode():
-        eager, other = frontends["eager"].model(x), bf16.model(x)
-    torch.testing.assert_close(other["objects"][0][..., :4], eager["objects"][0][..., :4], atol=2.0, rtol=0.02)
+    assert_near_eager_stereo(frontends, bf16, image)
 
 
 def test_auto_backend_is_onnx_on_cpu_when_installed_else_fused(model):
@@ -210,17 +216,9 @@ def test_onnx_frontend_leaves_torch_thread_count_as_it_found_it(frontends, image
 def test_onnx_int8_stays_near_the_eager_fp32_reference_with_float_heads(model, frontends, image):
     # Measured on this model: all keypoints found again within 0.5 px, descriptor cosines >= 0.99993, raw box
     # corners within 0.5 px. The bundled N on KITTI-size frames: 83-90 % of keypoints within 0.5 px, cosines
-    # >= 0.986, boxes within ~1 px (bench/README.md), hence the tolerances of openvino_bf16's test.
+    # >= 0.983, box corners moved by a median 0.3-0.65 px (bench/README.md): openvino_bf16's tolerances.
     int8 = YoloPointFrontend(model, KITTI_CLASSES, YoloPointConfig(backend="onnx_int8"), device="cpu")
-    right = image[:, ::-1].copy()
-    reference = frontends["eager"].detect([image, right])
-    left_features, right_features = int8.detect([image, right], boxes=[True, False])
-    assert_same_features(reference[0], left_features, keypoints_found=0.9, descriptor_cosine=0.99)
-    assert_same_features(reference[1], right_features, keypoints_found=0.9, descriptor_cosine=0.99)
-    x, _ = preprocess(image, "mono8")
-    with torch.inference_mode():
-        eager, other = frontends["eager"].model(x), int8.model(x)
-    torch.testing.assert_close(other["objects"][0][..., :4], eager["objects"][0][..., :4], atol=2.0, rtol=0.02)
+    assert_near_eager_stereo(frontends, int8, image)
 
     # What runs is int8 where it should be: every convolution but the heads' last ones has int8 weights.
     import onnx
