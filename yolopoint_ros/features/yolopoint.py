@@ -4,16 +4,22 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.base import Features
-from yolopoint_ros.features.postprocess import box_nms, extract_keypoints, keypoint_heatmap, sample_descriptors
+from yolopoint_ros.features.postprocess import (
+    box_nms,
+    extract_keypoints,
+    keypoint_heatmap,
+    refine_keypoints,
+    sample_descriptors,
+)
 from yolopoint_ros.features.preprocess import ImageTransform, frontend_encoding, preprocess_batch
-from yolopoint_ros.features.yolopoint_config import YoloPointConfig
+from yolopoint_ros.features.yolopoint_config import WEIGHT_SETTINGS, YoloPointConfig, weights_config
 from yolopoint_ros.model import YOLOPoint, load_checkpoint
 from yolopoint_ros.model.checkpoint import IGNORED_CLASS
 from yolopoint_ros.model.device import resolve_device
@@ -41,6 +47,7 @@ class YoloPointFrontend:
     dropped (its channel never yields a box) and `self.class_names` is the rest, index = class_id.
     The model is moved to `device`, put in eval mode and, with config.fp16 on CUDA, converted to half;
     `self.model` is then its inference form for config.backend (model/optimize.py), which is what runs.
+    `from_weights` takes the settings a checkpoint carries (features/yolopoint_config.py, WEIGHT_SETTINGS).
     """
 
     name = "yolopoint"
@@ -48,6 +55,9 @@ class YoloPointFrontend:
     def __init__(self, model: YOLOPoint, class_names: Sequence[str], config: YoloPointConfig | None = None,
                  device: str | torch.device = "auto"):
         self.config = config or YoloPointConfig()
+        # Where each of WEIGHT_SETTINGS came from (from_weights sets it from the checkpoint).
+        self.settings_origin: dict[str, str] = {
+            name: "package defaults" if config is None else "explicit" for name in WEIGHT_SETTINGS}
         if len(class_names) != model.num_classes:
             raise ConfigError(
                 f"{len(class_names)} class names for a YOLOPoint with {model.num_classes} classes: "
@@ -71,10 +81,14 @@ class YoloPointFrontend:
 
     @classmethod
     def from_weights(cls, path: str | os.PathLike, device: str | torch.device = "auto",
-                     config: YoloPointConfig | None = None) -> YoloPointFrontend:
-        """Load a YOLOPoint checkpoint (official .pth.tar or ours) and wrap it."""
+                     settings: Mapping[str, object] | None = None) -> YoloPointFrontend:
+        """Load a YOLOPoint checkpoint (official .pth.tar or ours) and wrap it, with the settings it carries (official
+        ones: the official inference values) and `settings` (YoloPointConfig overrides) on top: those always win."""
         model, info = load_checkpoint(path)
-        return cls(model, info.file_names, config, device)
+        config, origins = weights_config(info.inference, settings, str(info.path))
+        frontend = cls(model, info.file_names, config, device)
+        frontend.settings_origin = origins
+        return frontend
 
     @property
     def descriptor_dim(self) -> int:
@@ -109,13 +123,22 @@ class YoloPointFrontend:
         x, transforms = preprocess_batch(images, encodings, cfg.resize_mode, self.device)
         x = x.half() if self.half else x
         outputs = self.model(x) if with_boxes else self.model.keypoints(x)
-        keypoints = extract_keypoints(keypoint_heatmap(outputs["semi"]), cfg.nms_radius, cfg.detection_threshold,
-                                      cfg.remove_borders, cfg.max_keypoints, transforms[0].valid_hw)
+        return self._features(outputs, transforms, with_boxes)
+
+    def _features(self, outputs: dict, transforms: list[ImageTransform], with_boxes: bool) -> list[Features]:
+        """The network's outputs for a batch -> one Features each, by config's post-processing."""
+        cfg = self.config
+        heatmap = keypoint_heatmap(outputs["semi"])
+        keypoints = [(refine_keypoints(image_heatmap, keypoints_px) if cfg.subpixel else keypoints_px, scores)
+                     for image_heatmap, (keypoints_px, scores)
+                     in zip(heatmap, extract_keypoints(heatmap, cfg.nms_radius, cfg.detection_threshold,
+                                                       cfg.remove_borders, cfg.max_keypoints,
+                                                       transforms[0].valid_hw), strict=True)]
         if with_boxes:
             decoded = outputs["objects"][0].index_select(2, self._prediction_columns)
             boxes = box_nms(decoded, cfg.conf_thres_box, cfg.iou_thres_box, cfg.agnostic_nms, cfg.max_det)
         else:
-            boxes = [torch.zeros((0, 6), device=x.device)] * len(images)
+            boxes = [torch.zeros((0, 6), device=heatmap.device)] * len(transforms)
         return [
             self._to_features(keypoints_px, scores, sample_descriptors(keypoints_px, dense), image_boxes, transform)
             for (keypoints_px, scores), dense, image_boxes, transform
