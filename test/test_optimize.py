@@ -1,5 +1,8 @@
 """Inference backends (model/optimize.py) give the eager fp32 network's outputs, and the CPU NMS fast path is exact."""
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -21,6 +24,7 @@ from yolopoint_ros.model.optimize import (
     openvino_available,
     prepare_network,
 )
+from yolopoint_ros.model.quantize import FLOAT_HEADS, inline_shared_initializers
 
 BACKENDS = ["fused", "channels_last"] + (["onnx"] if onnx_available() else [])
 # Tolerances against eager fp32 (the promise of YoloPointConfig.backend). Measured on this model: semi and desc
@@ -127,6 +131,20 @@ def assert_same_features(reference, features, keypoints_found=KEYPOINTS_FOUND, d
     assert cosines.min() >= descriptor_cosine
 
 
+def assert_near_eager_stereo(frontends, frontend, image):
+    """The stereo call (boxes for the left image only) of a reduced-precision backend near eager fp32: 90 % of
+    the keypoints within KEYPOINT_PX, descriptor cosines >= 0.99, raw box corners within 2 px."""
+    right = image[:, ::-1].copy()
+    reference = frontends["eager"].detect([image, right])
+    left_features, right_features = frontend.detect([image, right], boxes=[True, False])
+    assert_same_features(reference[0], left_features, keypoints_found=0.9, descriptor_cosine=0.99)
+    assert_same_features(reference[1], right_features, keypoints_found=0.9, descriptor_cosine=0.99)
+    x, _ = preprocess(image, "mono8")
+    with torch.inference_mode():
+        eager, other = frontends["eager"].model(x), frontend.model(x)
+    torch.testing.assert_close(other["objects"][0][..., :4], eager["objects"][0][..., :4], atol=2.0, rtol=0.02)
+
+
 @pytest.mark.skipif(not openvino_available(), reason="openvino/onnx not installed (the `openvino` extra)")
 def test_openvino_bf16_stays_near_the_eager_fp32_reference(model, frontends, image):
     # bfloat16 keeps 8 mantissa bits: on the bundled model and KITTI-size frames 98 % of keypoints were found
@@ -135,15 +153,7 @@ def test_openvino_bf16_stays_near_the_eager_fp32_reference(model, frontends, ima
         bf16 = YoloPointFrontend(model, KITTI_CLASSES, YoloPointConfig(backend="openvino_bf16"), device="cpu")
     except ConfigError as error:
         pytest.skip(str(error))  # a CPU without bfloat16 instructions
-    right = image[:, ::-1].copy()
-    reference = frontends["eager"].detect([image, right])
-    left_features, right_features = bf16.detect([image, right], boxes=[True, False])
-    assert_same_features(reference[0], left_features, keypoints_found=0.9, descriptor_cosine=0.99)
-    assert_same_features(reference[1], right_features, keypoints_found=0.9, descriptor_cosine=0.99)
-    x, _ = preprocess(image, "mono8")
-    with torch.inference_mode():
-        eager, other = frontends["eager"].model(x), bf16.model(x)
-    torch.testing.assert_close(other["objects"][0][..., :4], eager["objects"][0][..., :4], atol=2.0, rtol=0.02)
+    assert_near_eager_stereo(frontends, bf16, image)
 
 
 def test_auto_backend_is_onnx_on_cpu_when_installed_else_fused(model):
@@ -199,3 +209,60 @@ def test_onnx_frontend_leaves_torch_thread_count_as_it_found_it(frontends, image
     threads = torch.get_num_threads()
     frontends["onnx"].detect([image, image])
     assert torch.get_num_threads() == threads
+
+
+
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+def test_onnx_int8_stays_near_the_eager_fp32_reference_with_float_heads(model, frontends, image):
+    # Measured on this model: all keypoints found again within 0.5 px, descriptor cosines >= 0.99993, raw box
+    # corners within 0.5 px. The bundled N on KITTI-size frames: 83-90 % of keypoints within 0.5 px, cosines
+    # >= 0.983, box corners moved by a median 0.3-0.65 px (bench/README.md): openvino_bf16's tolerances.
+    int8 = YoloPointFrontend(model, KITTI_CLASSES, YoloPointConfig(backend="onnx_int8"), device="cpu")
+    assert_near_eager_stereo(frontends, int8, image)
+
+    # What runs is int8 where it should be: every convolution but the heads' last ones has int8 weights.
+    import onnx
+
+    (graph,) = [path for path in Path(os.environ["YOLOPOINT_WEIGHTS_DIR"], "onnx").glob("*_int8_*.onnx")
+                if not path.stem.endswith("_keypoints")]
+    weights = {init.name: init.data_type for init in onnx.load(graph).graph.initializer}
+    nodes = {node.output[0]: node for node in onnx.load(graph).graph.node}
+    for conv in (node for node in nodes.values() if node.op_type == "Conv"):
+        weight = nodes.get(conv.input[1])
+        int8_weight = weight is not None and weight.op_type == "DequantizeLinear" and \
+            weights[weight.input[0]] == onnx.TensorProto.INT8
+        assert int8_weight != any(head in conv.name for head in FLOAT_HEADS), conv.name
+    stamp = graph.stat().st_mtime_ns
+    OnnxNetwork(model, int8=True)
+    assert graph.stat().st_mtime_ns == stamp  # cached: not quantized again
+
+
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+def test_shared_initializers_become_conv_biases_the_quantizer_can_read():
+    # The exporter's form of equal tensors (an untrained network's zero biases): one initializer, Identity copies.
+    import onnx
+    import onnxruntime
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    weight = numpy_helper.from_array(rng.standard_normal((4, 4, 3, 3)).astype(np.float32), "weight")
+    bias = numpy_helper.from_array(rng.standard_normal(4).astype(np.float32), "bias")
+    nodes = [helper.make_node("Identity", ["bias"], ["bias_a"]), helper.make_node("Identity", ["bias"], ["bias_b"]),
+             helper.make_node("Conv", ["image", "weight", "bias_a"], ["hidden"], pads=[1, 1, 1, 1]),
+             helper.make_node("Conv", ["hidden", "weight", "bias_b"], ["out"], pads=[1, 1, 1, 1])]
+    image, out = (helper.make_tensor_value_info(name, TensorProto.FLOAT, [1, 4, 8, 8]) for name in ("image", "out"))
+    graph = helper.make_graph(nodes, "shared", [image], [out], [weight, bias])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    x = rng.random((1, 4, 8, 8), np.float32)
+
+    def run(m):
+        session = onnxruntime.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"])
+        return session.run(None, {"image": x})[0]
+
+    before = run(model)
+    inline_shared_initializers(model.graph)
+    onnx.checker.check_model(model)
+    initializers = {tensor.name for tensor in model.graph.initializer}
+    assert [node.op_type for node in model.graph.node] == ["Conv", "Conv"]
+    assert all(conv.input[2] in initializers for conv in model.graph.node)
+    np.testing.assert_array_equal(run(model), before)
