@@ -15,7 +15,13 @@ from yolopoint_ros.vo.motion import (
     transform_from_rvec,
 )
 from yolopoint_ros.vo.stereo import stereo_candidates, triangulate_rectified
-from yolopoint_ros.vo.two_view import initialize_two_view
+from yolopoint_ros.vo.two_view import (
+    initialize_two_view,
+    moved_motion,
+    normalized,
+    refine_essential_motion,
+    sampson_errors,
+)
 
 CAMERA = Camera(fx=718.856, fy=718.856, cx=607.1928, cy=185.2157, width=1241, height=376, baseline_m=0.537)
 
@@ -123,6 +129,58 @@ def test_two_view_initialisation_refuses_a_pure_rotation_and_a_standstill():
     for T in (turn, np.eye(4)):
         current = CAMERA.project(transform_points(invert_transform(T), points)) + rng.normal(0, 0.2, (len(points), 2))
         assert initialize_two_view(previous, current, CAMERA, VOConfig(mode="mono")) is None
+
+
+def two_view_matches(rng: np.random.Generator, T_true: np.ndarray, count: int, noise_px: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised matches previous -> current of `count` points seen over the motion T_prev_cam, with pixel noise."""
+    points = visible_points(rng, count, T_true)
+    previous = CAMERA.project(points) + rng.normal(0, noise_px, (len(points), 2))
+    current = CAMERA.project(transform_points(invert_transform(T_true), points)) + rng.normal(0, noise_px,
+                                                                                            (len(points), 2))
+    return normalized(previous, CAMERA), normalized(current, CAMERA)
+
+
+def test_sampson_jacobian_matches_central_differences():
+    rng = np.random.default_rng(4)
+    T_cur_prev = invert_transform(known_step())
+    R, t = T_cur_prev[:3, :3], T_cur_prev[:3, 3] / np.linalg.norm(T_cur_prev[:3, 3])
+    x_ref, x_cur = two_view_matches(rng, known_step(), 100, 2.0)
+    h_ref, h_cur = np.c_[x_ref, np.ones(len(x_ref))], np.c_[x_cur, np.ones(len(x_cur))]
+    residual, jacobian = sampson_errors(R, t, h_ref, h_cur)
+    step = 1e-6
+    numerical = np.stack([(sampson_errors(*moved_motion(R, t, step * axis), h_ref, h_cur)[0]
+                           - sampson_errors(*moved_motion(R, t, -step * axis), h_ref, h_cur)[0]) / (2 * step)
+                          for axis in np.eye(5)], axis=1)
+    assert jacobian.shape == (len(x_ref), 5) and np.all(np.abs(residual) > 0)
+    # measured: 1e-10 against entries up to 0.5
+    np.testing.assert_allclose(jacobian, numerical, atol=1e-7 * np.abs(numerical).max())
+
+
+def test_refinement_recovers_the_rotation_from_a_guess_half_a_degree_off_despite_outliers():
+    rng = np.random.default_rng(5)
+    T_true = known_step()
+    x_ref, x_cur = two_view_matches(rng, T_true, 300, 0.5)
+    x_cur[:60] = normalized(rng.uniform([0, 0], [CAMERA.width, CAMERA.height], (60, 2)), CAMERA)  # 20 % wrong
+    guess = invert_transform(T_true @ transform_from_rvec(np.deg2rad([0.3, -0.4, 0.1]), np.zeros(3)))
+    refined = refine_essential_motion(guess[:3, :], x_ref, x_cur, 1.0 / CAMERA.fx)
+    T_refined = invert_transform(np.vstack([refined, [0, 0, 0, 1]]))
+    _, rotation_error = pose_errors(np.block([[T_refined[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]),
+                                    np.block([[T_true[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]))
+    direction = T_refined[:3, 3] / np.linalg.norm(T_refined[:3, 3])
+    true_direction = T_true[:3, 3] / np.linalg.norm(T_true[:3, 3])
+    # measured: 0.035 deg rotation, 0.76 deg direction from a guess 0.51 deg off (main's numerical Gauss-Newton:
+    # the same); a guess whose direction is 6 deg off creeps along the rotation-direction valley instead
+    assert rotation_error < 0.1
+    assert np.rad2deg(np.arccos(np.clip(direction @ true_direction, -1, 1))) < 1.5
+    h_ref, h_cur = np.c_[x_ref, np.ones(len(x_ref))], np.c_[x_cur, np.ones(len(x_cur))]
+
+    def cauchy_cost(P: np.ndarray) -> float:
+        residual, _ = sampson_errors(P[:, :3], P[:, 3] / np.linalg.norm(P[:, 3]), h_ref, h_cur)
+        return float(np.sum(np.log1p((residual * CAMERA.fx) ** 2)))
+
+    cost_guess, cost_refined = cauchy_cost(guess[:3]), cauchy_cost(refined)
+    assert cost_refined < 0.6 * cost_guess  # measured: 493 against 933
 
 
 def test_step_covariance_is_finite_and_grows_as_inliers_drop():

@@ -148,31 +148,66 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
 def refine_essential_motion(P_cur: np.ndarray, x_ref: np.ndarray, x_cur: np.ndarray, sigma: float,
                             iterations: int = 10) -> np.ndarray:
     """The motion [R|t] (|t| = 1) minimising the robust (Cauchy, scale sigma, normalised units) Sampson error of
-    the matches x_ref -> x_cur (N×2 normalised), by Gauss-Newton from P_cur; 5 dofs (t stays on the sphere)."""
+    the matches x_ref -> x_cur (N×2 normalised), from P_cur by Levenberg-Marquardt on the reweighted least
+    squares with the analytic Jacobian (sampson_errors); 5 dofs (t stays on the sphere). A step is taken only
+    where it lowers the cost, the sum of log(1 + (error / sigma)²): undamped Gauss-Newton from the previous
+    step's motion, ~2 px off, ended 2° away at a higher cost (tried on highway seed 2)."""
     R, t = P_cur[:, :3], P_cur[:, 3] / np.linalg.norm(P_cur[:, 3])
     h_ref, h_cur = np.c_[x_ref, np.ones(len(x_ref))], np.c_[x_cur, np.ones(len(x_cur))]
 
-    def moved(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tangent = np.linalg.svd(t.reshape(1, 3))[2][1:]
-        t_new = t + delta[3] * tangent[0] + delta[4] * tangent[1]
-        return cv2.Rodrigues(delta[:3])[0] @ R, t_new / np.linalg.norm(t_new)
+    def cost(residual: np.ndarray) -> float:
+        return float(np.sum(np.log1p((residual / sigma) ** 2)))
 
-    def sampson(R_: np.ndarray, t_: np.ndarray) -> np.ndarray:
-        E = _skew(t_) @ R_
-        epipolar_cur, epipolar_ref = h_ref @ E.T, h_cur @ E
-        return np.sum(h_cur * epipolar_cur, axis=1) / np.sqrt(
-            epipolar_cur[:, 0] ** 2 + epipolar_cur[:, 1] ** 2 + epipolar_ref[:, 0] ** 2 + epipolar_ref[:, 1] ** 2)
-
-    step = 1e-7
+    residual, jacobian = sampson_errors(R, t, h_ref, h_cur)
+    current, damping = cost(residual), 1e-4
     for _ in range(iterations):
-        residual = sampson(R, t)
-        jacobian = np.stack([(sampson(*moved(step * np.eye(5)[k])) - residual) / step for k in range(5)], axis=1)
-        weight = np.sqrt(1.0 / (1.0 + (residual / sigma) ** 2))
-        delta = np.linalg.lstsq(jacobian * weight[:, None], -residual * weight, rcond=None)[0]
-        R, t = moved(delta)
+        weight = 1.0 / (1.0 + (residual / sigma) ** 2)
+        normal = jacobian.T @ (jacobian * weight[:, None])
+        delta = np.linalg.solve(normal + damping * np.diag(np.diag(normal)) + 1e-12 * np.eye(5),
+                                -jacobian.T @ (residual * weight))
+        R_new, t_new = moved_motion(R, t, delta)
+        residual_new, jacobian_new = sampson_errors(R_new, t_new, h_ref, h_cur)
+        new = cost(residual_new)
+        if new < current:
+            R, t, residual, jacobian, current, damping = R_new, t_new, residual_new, jacobian_new, new, damping * 0.1
+        else:
+            damping *= 10.0
         if np.linalg.norm(delta) < 1e-10:
             break
     return np.hstack([R, t.reshape(3, 1)])
+
+
+def moved_motion(R: np.ndarray, t: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) moved by delta: a rotation vector delta[:3] applied on the left, and t (unit) moved by delta[3:]
+    along the two tangent directions of the sphere at t (the rows of _tangent(t)), then normalised."""
+    t_new = t + delta[3:] @ _tangent(t)
+    return cv2.Rodrigues(np.asarray(delta[:3], np.float64))[0] @ R, t_new / np.linalg.norm(t_new)
+
+
+def sampson_errors(R: np.ndarray, t: np.ndarray, h_ref: np.ndarray, h_cur: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The signed Sampson errors of E = [t]x R for the N×3 homogeneous normalised matches h_ref -> h_cur, and
+    their N×5 Jacobian with respect to moved_motion's delta at 0."""
+    E = _skew(t) @ R
+    line_cur, line_ref = h_ref @ E.T, h_cur @ E  # epipolar lines E x_ref in the current image, E^T x_cur
+    algebraic = np.sum(h_cur * line_cur, axis=1)
+    norm = np.sqrt(line_cur[:, 0] ** 2 + line_cur[:, 1] ** 2 + line_ref[:, 0] ** 2 + line_ref[:, 1] ** 2)
+    residual = algebraic / norm
+    # d(residual)/dE per match (N×3×3), then through dE per dof: [t]x [e_k]x R for the rotation, [b_k]x R for
+    # the tangent directions b_k of t.
+    in_image = np.array([1.0, 1.0, 0.0])
+    d_norm = ((line_cur * in_image)[:, :, None] * h_ref[:, None, :]
+              + h_cur[:, :, None] * (line_ref * in_image)[:, None, :])  # norm · d(norm)/dE
+    d_residual = (h_cur[:, :, None] * h_ref[:, None, :] - (residual / norm)[:, None, None] * d_norm)
+    d_residual /= norm[:, None, None]
+    generators = np.stack([_skew(t) @ _skew(axis) @ R for axis in np.eye(3)]
+                          + [_skew(direction) @ R for direction in _tangent(t)])
+    return residual, d_residual.reshape(-1, 9) @ generators.reshape(5, 9).T
+
+
+def _tangent(t: np.ndarray) -> np.ndarray:
+    """2×3: an orthonormal basis of the plane perpendicular to the unit vector t."""
+    return np.linalg.svd(t.reshape(1, 3))[2][1:]
 
 
 def _fit_rotation(x_a: np.ndarray, x_b: np.ndarray) -> np.ndarray:
