@@ -113,20 +113,21 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
         motions = [(R, s * t) for R in (R_a, R_b) for s in (1.0, -1.0)]
     x_ref, x_cur = normalized(ref, camera), normalized(cur, camera)
     P_ref = np.hstack([np.eye(3), np.zeros((3, 1))])
-    tried = []
-    for R, t in motions:
-        norm = float(np.linalg.norm(t))
-        if norm < 1e-9:
-            continue
-        P_cur = np.hstack([R, t.reshape(3, 1) / norm])
-        points = triangulate(P_ref, P_cur, x_ref, x_cur)
-        good, parallax = check_points(points, P_ref, P_cur, x_ref, x_cur, 2.0 * sigma, camera.fx)
-        tried.append((int(good.sum()), P_cur, points, good, parallax))
-    if not tried:
+    hypotheses = [np.hstack([R, t.reshape(3, 1) / np.linalg.norm(t)]) for R, t in motions
+                  if np.linalg.norm(t) >= 1e-9]
+    if not hypotheses:
         return None
-    tried.sort(key=lambda entry: -entry[0])
-    num_good, P_cur, points, good, parallax = tried[0]
-    if num_good < min_points or (len(tried) > 1 and tried[1][0] > _AMBIGUITY_RATIO * num_good):
+    # Every hypothesis's points in one call: N matches per hypothesis, one after the other.
+    count = len(x_ref)
+    P_all = np.repeat(np.stack(hypotheses), count, axis=0)
+    x_ref_all, x_cur_all = np.tile(x_ref, (len(hypotheses), 1)), np.tile(x_cur, (len(hypotheses), 1))
+    good_all, parallax_all = check_points(triangulate(P_ref, P_all, x_ref_all, x_cur_all), P_ref, P_all, x_ref_all,
+                                          x_cur_all, 2.0 * sigma, camera.fx)
+    good_all, parallax_all = good_all.reshape(-1, count), parallax_all.reshape(-1, count)
+    num_good = good_all.sum(axis=1)
+    best, *others = np.argsort(-num_good, kind="stable")
+    P_cur, good, parallax = hypotheses[best], good_all[best], parallax_all[best]
+    if num_good[best] < min_points or (others and num_good[others[0]] > _AMBIGUITY_RATIO * num_good[best]):
         return None
     if model == "essential":
         # RANSAC's best minimal sample leaves the rotation up to a degree off on a short forward baseline:
