@@ -17,6 +17,7 @@ fraction of the 8×24 cells of OrbFrontend's bucket grid that hold a keypoint (o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections.abc import Sequence
 
@@ -24,7 +25,9 @@ import cv2
 import numpy as np
 
 from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.eval.odometry import evaluate
+from yolopoint_ros.eval.trajectory_metrics import rotation_angle_rad
 from yolopoint_ros.features.base import Features, Frontend
 from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.features.yolopoint_config import parse_settings
@@ -77,10 +80,6 @@ def nearest_distances(points_px: np.ndarray, others_px: np.ndarray) -> np.ndarra
     return np.array([m.distance for m in matches])
 
 
-def rotation_angle_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
-
-
 def measure(sequence: KittiSequence, frontend: Frontend, config: VOConfig | None = None) -> dict:
     """Run stereo VO over the sequence and measure it against the ground truth: medians per frame (counts,
     spread, errors) and over all points (localisation, disparity), the per-frame pose error and t_rel."""
@@ -120,7 +119,8 @@ def measure(sequence: KittiSequence, frontend: Frontend, config: VOConfig | None
             prev_result, prev_depth, prev_static = previous
             T_prev_cur = invert_transform(sequence.poses[i - 1]) @ sequence.poses[i]
             frames["t_err_m"].append(float(np.linalg.norm(result.T_prev_cam[:3, 3] - T_prev_cur[:3, 3])))
-            frames["r_err_deg"].append(rotation_angle_deg(T_prev_cur[:3, :3].T @ result.T_prev_cam[:3, :3]))
+            frames["r_err_deg"].append(
+                float(np.degrees(rotation_angle_rad(T_prev_cur[:3, :3].T @ result.T_prev_cam[:3, :3]))))
             true_length = float(np.linalg.norm(T_prev_cur[:3, 3]))
             if true_length > 0.1:
                 frames["scale"].append(float(np.linalg.norm(result.T_prev_cam[:3, 3])) / true_length)
@@ -182,13 +182,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", help="A:B, the frames to run (default: all)")
     parser.add_argument("--json", help="write every row to this file")
     args = parser.parse_args(argv)
-    overrides = {}
-    for item in args.vo:
-        name, _, text = item.partition("=")
-        if not hasattr(VOConfig(), name):
-            parser.error(f"--vo {item!r}: NAME must be a VOConfig field, e.g. pnp_reprojection_px")
-        kind = type(getattr(VOConfig(), name))
-        overrides[name] = text.lower() == "true" if kind is bool else kind(text)
+    try:
+        overrides = parse_settings(args.vo, dataclasses.asdict(VOConfig()), "--vo")
+    except ConfigError as exc:
+        parser.error(str(exc))
     config = VOConfig(**overrides)
     rows = []
     for name in args.frontend or ["yolopoint", "orb"]:

@@ -120,14 +120,16 @@ def settings_summary(config: YoloPointConfig, origins: Mapping[str, str]) -> str
     return ", ".join(f"{name} {text}" for name, text in describe_settings(config, origins).items())
 
 
-def parse_settings(items: list[str] | None) -> dict[str, object]:
-    """Command-line `NAME=VALUE` items -> YoloPointConfig overrides, each VALUE read as its field's type."""
+def parse_settings(items: list[str] | None, defaults: Mapping[str, object] = DEFAULTS,
+                   option: str = "--yolopoint") -> dict[str, object]:
+    """Command-line `NAME=VALUE` items of `option` -> overrides of the fields in `defaults` (YoloPointConfig's
+    unless told), each VALUE read as its field's type."""
     settings: dict[str, object] = {}
     for item in items or []:
         name, sep, text = item.partition("=")
-        if not sep or name not in DEFAULTS:
-            raise ConfigError(f"--yolopoint {item!r}: write NAME=VALUE with NAME one of {', '.join(DEFAULTS)}")
-        kind = type(DEFAULTS[name])
+        if not sep or name not in defaults:
+            raise ConfigError(f"{option} {item!r}: write NAME=VALUE with NAME one of {', '.join(defaults)}")
+        kind = type(defaults[name])
         try:
             if kind is bool:
                 if text.lower() not in ("true", "false"):
@@ -136,5 +138,5 @@ def parse_settings(items: list[str] | None) -> dict[str, object]:
             else:
                 settings[name] = kind(text)
         except ValueError:
-            raise ConfigError(f"--yolopoint {item!r}: {name} takes a {kind.__name__}") from None
+            raise ConfigError(f"{option} {item!r}: {name} takes a {kind.__name__}") from None
     return settings
