@@ -184,6 +184,19 @@ def test_onnx_export_is_cached_by_weights_and_handles_other_sizes_and_batches(mo
         torch.testing.assert_close(keypoints[key], eager[key], atol=NETWORK_ATOL, rtol=1e-4)
 
 
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+def test_an_unwritable_onnx_cache_exports_for_the_process_only(model, tmp_path):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("a file where the cache folder should be")
+    network = OnnxNetwork(model, cache_dir=blocker / "onnx")
+    assert blocker.read_text() == "a file where the cache folder should be"
+    x = torch.rand(1, 3, 64, 96)
+    with torch.inference_mode():
+        outputs, eager = network.keypoints(x), model(x)
+    for key in ("semi", "desc"):
+        torch.testing.assert_close(outputs[key], eager[key], atol=NETWORK_ATOL, rtol=1e-4)
+
+
 def test_unknown_or_misplaced_backends_are_refused(model):
     with pytest.raises(ConfigError, match="backend"):
         YoloPointConfig(backend="tensorrt")

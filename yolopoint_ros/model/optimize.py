@@ -179,12 +179,7 @@ def _load_onnx(network: YOLOPoint, cache_dir: str | os.PathLike | None, load, in
         return load(full), load(keypoints)
     except OSError:  # no writable cache (e.g. a read-only home): export for this process only
         with tempfile.TemporaryDirectory() as tmp:
-            full, keypoints = Path(tmp) / "yolopoint.onnx", Path(tmp) / "yolopoint_keypoints.onnx"
-            export_onnx(network, full)
-            if int8:
-                full, source = Path(tmp) / "yolopoint_int8.onnx", full
-                quantize_int8(source, full, calibration_inputs())
-            cut_keypoint_graph(full, keypoints)
+            full, keypoints = cached_onnx(network, Path(tmp), int8)
             return load(full), load(keypoints)
 
 
