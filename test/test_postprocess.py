@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.postprocess import (
@@ -65,6 +66,9 @@ def test_heatmap_puts_cell_channel_c_at_row_c_div_8_column_c_mod_8():
     heatmap = keypoint_heatmap(semi)
     assert heatmap.shape == (1, 24, 32)
     assert tuple(torch.nonzero(heatmap[0] > 0.5)[0].tolist()) == (8 + 5, 24 + 2)
+    logits = torch.randn(2, 65, 5, 7, generator=torch.Generator().manual_seed(0)) * 4
+    reference = F.pixel_shuffle(logits.softmax(dim=1)[:, :-1], 8).squeeze(1)  # SuperPoint's depth-to-space
+    assert torch.equal(keypoint_heatmap(logits), reference)
 
 
 def semi_with_peaks(input_hw, points_yx) -> torch.Tensor:
@@ -223,6 +227,13 @@ def test_box_nms_drops_overlaps_keeps_the_best_and_respects_classes():
     assert aware[:, 5].tolist() == [1.0, 0.0, 0.0]
     assert len(box_nms(predictions, 0.4, 0.45, agnostic=False, max_det=2)[0]) == 2
     assert box_nms(predictions[:, :0], 0.4, 0.45)[0].shape == (0, 6)
+    # Only class 0 labels boxes (class 1 is, say, DontCare): its scores decide, class_id is a position in `classes`.
+    only_first, = box_nms(predictions, 0.4, 0.45, agnostic=False, classes=torch.tensor([0]))
+    torch.testing.assert_close(only_first[:, 4], torch.tensor([0.81, 0.54]))
+    assert only_first[:, 5].tolist() == [0.0, 0.0]
+    second, = box_nms(predictions, 0.4, 0.45, agnostic=False, classes=torch.tensor([1]))
+    torch.testing.assert_close(second[:, 4], torch.tensor([0.855]))  # the 0.72 box overlaps it; the rest score < 0.4
+    assert second[:, 5].tolist() == [0.0]
 
 
 def test_config_refuses_bad_values_by_name():

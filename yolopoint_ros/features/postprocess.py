@@ -18,7 +18,10 @@ CELL = 8  # pixels per side of a heatmap cell and stride of the dense descriptor
 def keypoint_heatmap(semi: torch.Tensor) -> torch.Tensor:
     """B×65×h×w logits -> B×(8h)×(8w) keypoint probabilities (softmax, dustbin dropped, depth-to-space)."""
     probabilities = semi.float().softmax(dim=1)[:, :-1]
-    return F.pixel_shuffle(probabilities, CELL).squeeze(1)
+    batch, _, h, w = probabilities.shape
+    # Depth-to-space (pixel_shuffle's order: channel 8·dy + dx is pixel (8y + dy, 8x + dx)) as one reshaping
+    # copy: about twice as fast as F.pixel_shuffle on this CPU (bench/README.md), the same numbers.
+    return probabilities.reshape(batch, CELL, CELL, h, w).permute(0, 3, 1, 4, 2).reshape(batch, h * CELL, w * CELL)
 
 
 def square_max(x: torch.Tensor, radius: int) -> torch.Tensor:
@@ -53,11 +56,9 @@ def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshol
     """
     height, width = valid_hw or heatmap.shape[-2:]
     heatmap = heatmap[:, :height, :width].contiguous()  # the padding never holds nor suppresses a point
-    flat = heatmap.view(-1)
-    index = torch.nonzero(flat >= detection_threshold if detection_threshold > 0 else flat > 0).squeeze(1)
-    scores = flat[index]
-    image, pixel = index // (height * width), index % (height * width)
-    ys, xs = pixel // width, pixel % width
+    image, ys, xs = torch.nonzero(heatmap >= detection_threshold if detection_threshold > 0 else heatmap > 0).unbind(1)
+    index = (image * height + ys) * width + xs  # increasing: nonzero runs in memory order
+    scores = heatmap.view(-1)[index]
     b = remove_borders
     keep = (ys >= b) & (ys < height - b) & (xs >= b) & (xs < width - b)
     if nms_radius > 0:
@@ -211,17 +212,21 @@ def greedy_box_nms(boxes: torch.Tensor, iou_threshold: float, groups: torch.Tens
 
 
 def box_nms(predictions: torch.Tensor, conf_threshold: float, iou_threshold: float, agnostic: bool = True,
-            max_det: int = 1000, max_candidates: int = 4096) -> list[torch.Tensor]:
+            max_det: int = 1000, max_candidates: int = 4096, classes: torch.Tensor | None = None,
+            ) -> list[torch.Tensor]:
     """Decoded B×N×(5+nc) YOLO predictions -> per image M×6 (x_min, y_min, x_max, y_max, score, class_id).
 
     YOLOv5's non_max_suppression with one label per box: objectness > conf, score = objectness × best class
     score > conf, best first, then greedy NMS per class (or across classes when agnostic), at most max_det.
-    At most `max_candidates` best boxes enter NMS (its IoU matrix is quadratic).
+    At most `max_candidates` best boxes enter NMS (its IoU matrix is quadratic). `classes` (indices into the
+    nc class scores) limits the labels to those: class_id is then a position in `classes`. Only the boxes above
+    the objectness threshold are read past their objectness.
     """
     results = []
-    for image_predictions in predictions.float():
-        candidates = image_predictions[image_predictions[:, 4] > conf_threshold]
-        score, class_id = (candidates[:, 5:] * candidates[:, 4:5]).max(dim=1)
+    for image_predictions in predictions:
+        candidates = image_predictions[image_predictions[:, 4] > conf_threshold].float()
+        class_scores = candidates[:, 5:] if classes is None else candidates[:, 5:].index_select(1, classes)
+        score, class_id = (class_scores * candidates[:, 4:5]).max(dim=1)
         confident = score > conf_threshold
         score, class_id, boxes = score[confident], class_id[confident], xywh_to_xyxy(candidates[confident, :4])
         order = score.argsort(descending=True)[:max_candidates]

@@ -75,9 +75,9 @@ class YoloPointFrontend:
         self._torch_threads = 1 if isinstance(self.model, (OnnxNetwork, OpenvinoNetwork)) else None
         kept = [i for i, n in enumerate(class_names) if n != IGNORED_CLASS]
         self.class_names: tuple[str, ...] = tuple(class_names[i] for i in kept)
-        # Columns of the decoded predictions that NMS sees: box, objectness, then the kept classes only,
-        # so a DontCare box can neither be reported nor suppress a real one.
-        self._prediction_columns = torch.tensor([0, 1, 2, 3, 4] + [5 + i for i in kept], device=self.device)
+        # The classes that NMS labels boxes with: the kept ones only, so a DontCare box can neither be reported
+        # nor suppress a real one.
+        self._box_classes = torch.tensor(kept, device=self.device)
 
     @classmethod
     def from_weights(cls, path: str | os.PathLike, device: str | torch.device = "auto",
@@ -135,8 +135,8 @@ class YoloPointFrontend:
                                                        cfg.remove_borders, cfg.max_keypoints,
                                                        transforms[0].valid_hw), strict=True)]
         if with_boxes:
-            decoded = outputs["objects"][0].index_select(2, self._prediction_columns)
-            boxes = box_nms(decoded, cfg.conf_thres_box, cfg.iou_thres_box, cfg.agnostic_nms, cfg.max_det)
+            boxes = box_nms(outputs["objects"][0], cfg.conf_thres_box, cfg.iou_thres_box, cfg.agnostic_nms,
+                            cfg.max_det, classes=self._box_classes)
         else:
             boxes = [torch.zeros((0, 6), device=heatmap.device)] * len(transforms)
         return [
