@@ -88,9 +88,10 @@ def test_fused_network_computes_the_same_function_and_leaves_the_original_alone(
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_every_backend_gives_eager_outputs_within_tolerance(frontends, image, backend):
-    x, _ = preprocess(image, "mono8")
-    with torch.inference_mode():
-        eager, other = frontends["eager"].model(x), frontends[backend].model(x)
+    grey, _ = preprocess(image, "mono8")
+    for x in (grey, grey.expand(-1, 3, -1, -1).contiguous()):  # a mono8 batch (1 channel) and a bgr8 one
+        with torch.inference_mode():
+            eager, other = frontends["eager"].model(x), frontends[backend].model(x)
         for key in ("semi", "desc"):
             torch.testing.assert_close(other[key].contiguous(), eager[key], atol=NETWORK_ATOL, rtol=1e-4)
         torch.testing.assert_close(other["objects"][0], eager["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
@@ -166,22 +167,39 @@ def test_auto_backend_is_onnx_on_cpu_when_installed_else_fused(model):
 
 
 @pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
-def test_onnx_export_is_cached_by_weights_and_handles_other_sizes_and_batches(model, tmp_path):
-    OnnxNetwork(model, cache_dir=tmp_path)
+def test_onnx_export_is_cached_by_weights_and_handles_other_sizes_batches_and_grey(model, tmp_path):
+    network = OnnxNetwork(model, cache_dir=tmp_path)
+    x = torch.rand(2, 3, 64, 96)
+    with torch.inference_mode():
+        network.keypoints(x)
     exported = sorted(tmp_path.glob("*.onnx"))
     assert [p.name.endswith("_keypoints.onnx") for p in exported] == [False, True]  # the whole net, its cut
     assert exported[1].stat().st_size < 0.6 * exported[0].stat().st_size  # no detector neck and head
+    with torch.inference_mode():
+        network(x[:, :1])  # grey: graphs of its own, exported on first use
+    exported = sorted(tmp_path.glob("*.onnx"))
+    assert sum("_grey" in p.name for p in exported) == 2
     stamps = [p.stat().st_mtime_ns for p in exported]
     network = OnnxNetwork(model, cache_dir=tmp_path)
+    for channels in (3, 1):
+        grey = x[:, :1].expand(-1, 3, -1, -1) if channels == 1 else x
+        with torch.inference_mode():
+            outputs, eager, keypoints = network(x[:, :channels]), model(grey), network.keypoints(x[:, :channels])
+        assert outputs["semi"].shape == (2, 65, 8, 12) and outputs["desc"].shape == (2, 64, 8, 12)
+        torch.testing.assert_close(outputs["objects"][0], eager["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
+        assert set(keypoints) == {"semi", "desc"}
+        for key in ("semi", "desc"):
+            torch.testing.assert_close(keypoints[key], eager[key], atol=NETWORK_ATOL, rtol=1e-4)
     assert [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("*.onnx"))] == stamps  # reused, not exported again
-    x = torch.rand(2, 3, 64, 96)
+
+
+def test_a_grey_image_in_one_channel_is_the_same_image_in_three(model):
+    grey = torch.rand(2, 1, 64, 96)
     with torch.inference_mode():
-        outputs, eager, keypoints = network(x), model(x), network.keypoints(x)
-    assert outputs["semi"].shape == (2, 65, 8, 12) and outputs["desc"].shape == (2, 64, 8, 12)
-    torch.testing.assert_close(outputs["objects"][0], eager["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
-    assert set(keypoints) == {"semi", "desc"}
+        one, three = model(grey), model(grey.expand(-1, 3, -1, -1))
     for key in ("semi", "desc"):
-        torch.testing.assert_close(keypoints[key], eager[key], atol=NETWORK_ATOL, rtol=1e-4)
+        torch.testing.assert_close(one[key], three[key], atol=NETWORK_ATOL, rtol=1e-4)
+    torch.testing.assert_close(one["objects"][0], three["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
 
 
 @pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")

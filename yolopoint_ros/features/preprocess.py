@@ -93,16 +93,18 @@ def check_image(image: np.ndarray, encoding: str) -> None:
 
 def preprocess(image: np.ndarray, encoding: str = "bgr8", resize_mode: str = "crop",
                device: str | torch.device = "cpu") -> tuple[torch.Tensor, ImageTransform]:
-    """One image -> (1×3×H'×W' float BGR in [0,1] on `device`, its ImageTransform). Mono is copied to 3 channels."""
+    """One image -> (1×C×H'×W' float BGR in [0,1] on `device`, its ImageTransform): C = 1 for mono8, which the
+    network takes as that grey image in all three channels (model/network.py), else 3."""
     x, (transform,) = preprocess_batch([image], [encoding], resize_mode, device)
     return x, transform
 
 
 def preprocess_batch(images: list[np.ndarray], encodings: list[str], resize_mode: str = "crop",
                      device: str | torch.device = "cpu") -> tuple[torch.Tensor, list[ImageTransform]]:
-    """Images of one size (a stereo pair) -> one B×3×H'×W' batch and one ImageTransform per image.
+    """Images of one size (a stereo pair) -> one B×C×H'×W' batch and one ImageTransform per image.
 
-    Each image is written into the batch in one pass (uint8 in, float out: no intermediate copies).
+    C = 1 when every image is mono8 (the network reads one channel as a grey image in all three), else 3 (mono
+    images copied to each). Each image is written into the batch in one pass (uint8 in, float out).
     """
     if not images:
         raise InputError("no images given: pass at least one image")
@@ -116,7 +118,8 @@ def preprocess_batch(images: list[np.ndarray], encodings: list[str], resize_mode
     transform = plan_input(images[0].shape[0], images[0].shape[1], resize_mode)
     (input_h, input_w), y0, x0 = transform.input_hw, transform.offset_y, transform.offset_x
     allocate = torch.zeros if resize_mode == "pad" else torch.empty  # pad mode: the padding stays 0
-    batch = allocate((len(images), 3, input_h, input_w), dtype=torch.float32, device=device)
+    channels = 1 if all(encoding == "mono8" for encoding in encodings) else 3
+    batch = allocate((len(images), channels, input_h, input_w), dtype=torch.float32, device=device)
     for image, encoding, out in zip(images, encodings, batch, strict=True):
         if resize_mode == "crop":
             image = image[y0:y0 + input_h, x0:x0 + input_w]
@@ -124,5 +127,5 @@ def preprocess_batch(images: list[np.ndarray], encodings: list[str], resize_mode
         pixels = pixels.view(pixels.shape[0], pixels.shape[1], -1).permute(2, 0, 1)
         if encoding == "rgb8":
             pixels = pixels.flip(0)
-        torch.div(pixels.expand(3, -1, -1), 255.0, out=out[:, :pixels.shape[1], :pixels.shape[2]])
+        torch.div(pixels.expand(channels, -1, -1), 255.0, out=out[:, :pixels.shape[1], :pixels.shape[2]])
     return batch, [transform] * len(images)

@@ -86,9 +86,28 @@ class YOLOPointNet(nn.Module):
         semi, desc, _ = self._stride8(x)
         return {"semi": semi, "desc": desc}
 
+    def _stem(self, x: torch.Tensor) -> torch.Tensor:
+        """Conv1. A grey image may come as one channel (B×1×H×W): the network's input is then that image in all
+        three channels, so Conv1's kernel is summed over them (`grey_kernel`), a third of the stem's work."""
+        conv = self.Conv1.conv
+        if x.shape[1] == 1 and conv.in_channels == 3:
+            x = F.conv2d(x, grey_kernel(conv), conv.bias, conv.stride, conv.padding)
+            return self.Conv1.act(self.Conv1.bn(x))
+        return self.Conv1(x)
+
+    def with_grey_input(self) -> None:
+        """Make Conv1 take the 1-channel grey image only, its kernel summed once (`_stem` sums it per call)."""
+        conv = self.Conv1.conv
+        grey = nn.Conv2d(1, conv.out_channels, conv.kernel_size, conv.stride, conv.padding, bias=conv.bias is not None)
+        with torch.no_grad():
+            grey.weight.copy_(grey_kernel(conv))
+            if conv.bias is not None:
+                grey.bias.copy_(conv.bias)
+        self.Conv1.conv = grey.to(conv.weight)
+
     def _stride8(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(semi, unit desc, the stride-8 features the detector goes on from)."""
-        x = self.Conv2(self.Conv1(x))
+        x = self.Conv2(self._stem(x))
         xa = self.Bottleneck1(x)  # stride 4
         x = self.Conv3(xa)  # stride 8
         semi = self.ConvDet(self.BottleneckDet(x))
@@ -131,6 +150,11 @@ class YOLOPoint(nn.Module):
     def keypoints(self, x: torch.Tensor) -> dict:
         """`semi` and `desc` as forward gives them, without the detector (the right image of a stereo pair)."""
         return self.model.keypoints(x)
+
+
+def grey_kernel(conv: nn.Conv2d) -> torch.Tensor:
+    """A first convolution's kernel for a grey image in one channel: summed over the three channels it is in."""
+    return conv.weight.sum(dim=1, keepdim=True)
 
 
 def _init_like_yolov5(model: YOLOPoint) -> None:

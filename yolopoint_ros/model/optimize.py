@@ -90,9 +90,10 @@ class OnnxNetwork(_NetworkWrapper):
     """The BN-fused network exported to ONNX (dynamic batch, height and width) and run by ONNX Runtime on CPU.
 
     Returns torch tensors like the torch model; `objects` is (decoded, []) as Detect's raw maps are not
-    exported. `keypoints` runs a second graph cut from the first (`semi` and `desc` only, no detector). The
-    exports are cached under `cache_dir` by a hash of the weights, so a restart skips them. `network` (the
-    fused torch copy) is kept for its attributes and parameters only; it is not run.
+    exported. `keypoints` runs a second graph cut from the first (`semi` and `desc` only, no detector). A
+    1-channel (grey) input runs graphs exported for it (model/network.py, `_stem`). Each pair of graphs is
+    exported on its first use and cached under `cache_dir` by a hash of the weights, so a restart skips it.
+    `network` (the fused torch copy) is kept for its attributes and parameters only; it is not run.
 
     With int8, both graphs are the int8 form of the export (model/quantize.py; backend 'onnx_int8'): not within
     test_optimize's fp32 tolerance, its effect on keypoints, descriptors, boxes and VO accuracy is measured in
@@ -120,15 +121,15 @@ class OnnxNetwork(_NetworkWrapper):
         def session(path: Path):
             return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
 
-        self.session, self.keypoint_session = _load_onnx(self.network, cache_dir, session, int8)
+        self._graphs = _GraphCache(self.network, cache_dir, session, int8)
 
     def forward(self, x: torch.Tensor) -> dict:
-        semi, desc, decoded = self.session.run(None, {"image": _numpy_input(x)})
+        semi, desc, decoded = self._graphs.whole(x).run(None, {"image": _numpy_input(x)})
         return {"semi": torch.from_numpy(semi), "desc": torch.from_numpy(desc),
                 "objects": (torch.from_numpy(decoded), [])}
 
     def keypoints(self, x: torch.Tensor) -> dict:
-        semi, desc = self.keypoint_session.run(None, {"image": _numpy_input(x)})
+        semi, desc = self._graphs.keypoint_part(x).run(None, {"image": _numpy_input(x)})
         return {"semi": torch.from_numpy(semi), "desc": torch.from_numpy(desc)}
 
 
@@ -155,51 +156,71 @@ class OpenvinoNetwork(_NetworkWrapper):
         # No pinning of threads to cores: on a small CPU shared with DDS and OpenCV a pinned thread waits.
         config = {"INFERENCE_PRECISION_HINT": "bf16", "INFERENCE_NUM_THREADS": threads or torch.get_num_threads(),
                   "PERFORMANCE_HINT": "LATENCY", "ENABLE_CPU_PINNING": False}
-        self.compiled, self.keypoint_compiled = _load_onnx(
-            self.network, cache_dir, lambda path: core.compile_model(os.fspath(path), "CPU", config))
+        self._graphs = _GraphCache(self.network, cache_dir,
+                                   lambda path: core.compile_model(os.fspath(path), "CPU", config))
 
     def forward(self, x: torch.Tensor) -> dict:
-        out = self.compiled({"image": _numpy_input(x)})
-        semi, desc, decoded = (torch.from_numpy(out[self.compiled.output(name)]) for name in ONNX_OUTPUTS)
+        compiled = self._graphs.whole(x)
+        out = compiled({"image": _numpy_input(x)})
+        semi, desc, decoded = (torch.from_numpy(out[compiled.output(name)]) for name in ONNX_OUTPUTS)
         return {"semi": semi, "desc": desc, "objects": (decoded, [])}
 
     def keypoints(self, x: torch.Tensor) -> dict:
-        out = self.keypoint_compiled({"image": _numpy_input(x)})
-        return {name: torch.from_numpy(out[self.keypoint_compiled.output(name)]) for name in ("semi", "desc")}
+        compiled = self._graphs.keypoint_part(x)
+        out = compiled({"image": _numpy_input(x)})
+        return {name: torch.from_numpy(out[compiled.output(name)]) for name in ("semi", "desc")}
 
 
 def _numpy_input(x: torch.Tensor):
     return x.detach().cpu().float().numpy()
 
 
-def _load_onnx(network: YOLOPoint, cache_dir: str | os.PathLike | None, load, int8: bool = False):
-    """(load(whole network's ONNX file), load(its keypoint graph's)), from the cache (exported when absent)."""
-    try:
-        full, keypoints = cached_onnx(network, Path(cache_dir) if cache_dir else default_cache_dir() / "onnx", int8)
-        return load(full), load(keypoints)
-    except OSError:  # no writable cache (e.g. a read-only home): export for this process only
-        with tempfile.TemporaryDirectory() as tmp:
-            full, keypoints = cached_onnx(network, Path(tmp), int8)
-            return load(full), load(keypoints)
+class _GraphCache:
+    """The loaded graphs of an exported network, per input channel count (3, or 1 for grey): `load` applied to
+    the whole network's ONNX file and to its keypoint graph's, from the file cache (exported when absent), on
+    the first input with that many channels."""
+
+    def __init__(self, network: YOLOPoint, cache_dir: str | os.PathLike | None, load, int8: bool = False):
+        self.network, self.load, self.int8 = network, load, int8
+        self.cache_dir = Path(cache_dir) if cache_dir else default_cache_dir() / "onnx"
+        self.loaded: dict[int, tuple] = {}
+
+    def whole(self, x: torch.Tensor):
+        return self._graphs(x.shape[1])[0]
+
+    def keypoint_part(self, x: torch.Tensor):
+        return self._graphs(x.shape[1])[1]
+
+    def _graphs(self, channels: int) -> tuple:
+        if channels not in self.loaded:
+            try:
+                full, keypoints = cached_onnx(self.network, self.cache_dir, self.int8, channels)
+                self.loaded[channels] = self.load(full), self.load(keypoints)
+            except OSError:  # no writable cache (e.g. a read-only home): export for this process only
+                with tempfile.TemporaryDirectory() as tmp:
+                    full, keypoints = cached_onnx(self.network, Path(tmp), self.int8, channels)
+                    self.loaded[channels] = self.load(full), self.load(keypoints)
+        return self.loaded[channels]
 
 
-def cached_onnx(model: YOLOPoint, cache_dir: Path, int8: bool = False) -> tuple[Path, Path]:
-    """The ONNX files of `model` in `cache_dir` (the whole network, and its keypoint graph), exported
-    (atomically) when absent; named by a weights hash. With int8, those of its int8 form (quantized from the
-    export when absent, model/quantize.py)."""
+def cached_onnx(model: YOLOPoint, cache_dir: Path, int8: bool = False, channels: int = 3) -> tuple[Path, Path]:
+    """The ONNX files of `model` for inputs of `channels` channels (3, or 1 for grey) in `cache_dir` (the whole
+    network, and its keypoint graph), exported (atomically) when absent; named by a weights hash. With int8,
+    those of its int8 form (quantized from the export when absent, model/quantize.py)."""
     digest = hashlib.sha256(f"{torch.__version__} opset {ONNX_OPSET} {model.variant}".encode())
     for name, tensor in model.state_dict().items():
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-    target = cache_dir / f"yolopoint_{model.variant}_{digest.hexdigest()[:16]}.onnx"
+    grey = "_grey" if channels == 1 else ""
+    target = cache_dir / f"yolopoint_{model.variant}_{digest.hexdigest()[:16]}{grey}.onnx"
     if not target.is_file():
         with atomic_path(target) as tmp:
-            export_onnx(model, tmp)
+            export_onnx(model, tmp, channels=channels)
     if int8:
         source, target = target, int8_name(target)
         if not target.is_file():
             with atomic_path(target) as tmp:
-                quantize_int8(source, tmp, calibration_inputs())
+                quantize_int8(source, tmp, calibration_inputs(channels=channels))
     keypoints = target.with_name(f"{target.stem}_keypoints.onnx")
     if not keypoints.is_file():
         with atomic_path(keypoints) as tmp:
@@ -227,17 +248,23 @@ class _OnnxOutputs(nn.Module):
         return outputs["semi"], outputs["desc"], outputs["objects"][0]
 
 
-def export_onnx(model: YOLOPoint, path: str | os.PathLike, height: int = 64, width: int = 128) -> None:
+def export_onnx(model: YOLOPoint, path: str | os.PathLike, height: int = 64, width: int = 128,
+                channels: int = 3) -> None:
     """Write `model` (eval mode, CPU fp32) as ONNX with dynamic batch/height/width; outputs ONNX_OUTPUTS.
 
-    The example size only sets what is traced (small is quicker); the graph takes any multiple of 32.
+    The example size only sets what is traced (small is quicker); the graph takes any multiple of 32, with
+    `channels` input channels (1: a grey image, Conv1's kernel summed over its three channels).
     """
-    example = torch.zeros(1, 3, height, width)
+    if channels == 1:
+        model = copy.deepcopy(model)
+        model.model.with_grey_input()
+    example = torch.zeros(1, channels, height, width)
     axes = {"image": {0: "batch", 2: "height", 3: "width"}, "semi": {0: "batch", 2: "h8", 3: "w8"},
             "desc": {0: "batch", 2: "h8", 3: "w8"}, "objects": {0: "batch", 1: "boxes"}}
     # The TorchScript exporter (deprecated, still in torch 2.13) works offline; the dynamo one needs onnxscript.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # `_stem` reads the channel count, fixed per graph
         torch.onnx.export(_OnnxOutputs(model.eval()), (example,), os.fspath(path), input_names=["image"],
                           output_names=list(ONNX_OUTPUTS), dynamic_axes=axes, opset_version=ONNX_OPSET,
                           dynamo=False)

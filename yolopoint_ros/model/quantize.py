@@ -30,9 +30,10 @@ def int8_name(source: Path) -> Path:
     return source.with_name(f"{source.stem}_int8_{hashlib.sha256(recipe.encode()).hexdigest()[:8]}.onnx")
 
 
-def calibration_inputs(stride: int = 32) -> np.ndarray:
-    """N×3×H×W float32 network inputs: the grey kitti_synth images of CALIBRATION_WORLDS in all three channels,
-    in [0, 1], cut to multiples of `stride` (the network's input, as the frontend's pre-processing makes it)."""
+def calibration_inputs(stride: int = 32, channels: int = 3) -> np.ndarray:
+    """N×C×H×W float32 network inputs: the grey kitti_synth images of CALIBRATION_WORLDS in all `channels`
+    channels, in [0, 1], cut to multiples of `stride` (the network's input, as the frontend's pre-processing
+    makes it)."""
     from yolopoint_ros.data.synth.world import build_world
 
     images = []
@@ -42,7 +43,7 @@ def calibration_inputs(stride: int = 32) -> np.ndarray:
             images += world.frame(index).images[:2]
     height, width = (side // stride * stride for side in images[0].shape)
     grey = np.stack([image[:height, :width] for image in images]).astype(np.float32) / 255.0
-    return np.repeat(grey[:, None], 3, axis=1)
+    return np.repeat(grey[:, None], channels, axis=1)
 
 
 def float_nodes(graph) -> list[str]:
