@@ -95,6 +95,17 @@ def test_mono_equals_its_grey_bgr_copy_and_rgb_is_reordered(frontend):
     assert torch.equal(from_rgb, from_bgr)
 
 
+def test_a_grey_pair_goes_through_the_network_in_one_channel_with_the_features_of_its_colour_copy(frontend):
+    pair = [textured(128, 160, seed, channels=1) for seed in (7, 8)]
+    grey, passes = detect_counting_passes(frontend, pair)
+    assert passes == [torch.Size([2, 1, 128, 160])]  # Conv1's kernel summed over the 3 channels, not the image copied
+    colour = frontend.detect([np.repeat(image[:, :, None], 3, axis=2) for image in pair])
+    for one, three in zip(grey, colour, strict=True):
+        np.testing.assert_array_equal(one.keypoints_px, three.keypoints_px)
+        np.testing.assert_allclose(one.descriptors, three.descriptors, atol=1e-5)
+        np.testing.assert_allclose(one.boxes, three.boxes, atol=1e-3)
+
+
 def test_sub_pixel_keypoints_keep_their_peaks_and_take_the_descriptors_there(model, frontend):
     image = textured(128, 160, 12)
     integer, = frontend.detect([image])
