@@ -8,7 +8,9 @@ this process; the node's own receive-to-publish p50/p95 comes from /diagnostics.
 interpreter; DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) in its own domain.
 
     python bench/bench_node.py [--frames 40] [--frontends orb yolopoint] [--modes mono stereo]
-                               [--baseline-source DIR]
+                               [--backend NAME] [--baseline-source DIR]
+
+--backend NAME runs YOLOPoint with that network backend (e.g. openvino_bf16) in vo_offline and the node alike.
 
 --baseline-source DIR also runs the node of another checkout (e.g. `git worktree add DIR <commit>`) on the same
 bag, right after this tree's, and prints this tree's node fps as a ratio of the baseline's.
@@ -96,12 +98,13 @@ class Probe:
         self.node.destroy_node()
 
 
-def offline_fps(seq_dir: str, frontend: list[str], mode: str, out: Path) -> float:
+def offline_fps(seq_dir: str, frontend: list[str], mode: str, out: Path, backend: str | None) -> float:
     """vo_offline's frames per second over frames 1.. (mean of its per-frame stage timings), in a subprocess."""
     timings = out / f"offline_{mode}.csv"
+    settings = ["--yolopoint", f"backend={backend}"] if backend else []
     done = subprocess.run([sys.executable, "-m", "yolopoint_ros.tools.vo_offline", seq_dir, "--output",
                            str(out / "offline.txt"), "--mode", mode, "--timings", str(timings), "--no-progress",
-                           *frontend], capture_output=True, text=True, env=os.environ.copy())
+                           *frontend, *settings], capture_output=True, text=True, env=os.environ.copy())
     if done.returncode != 0:
         raise RuntimeError(f"vo_offline failed ({done.returncode}): {done.stderr[-2000:]}")
     with open(timings) as file:
@@ -135,9 +138,9 @@ def play(bag: Path, probe: Probe, rate: float, frames: int, mode: str) -> dict[s
             "node_p95": float(probe.diagnostics.get("latency_p95_ms", "nan"))}
 
 
-def start_node(frontend: list[str], mode: str, log: Path, source: Path) -> subprocess.Popen:
+def start_node(frontend: list[str], mode: str, log: Path, source: Path, backend: str | None) -> subprocess.Popen:
     """vo_node of the checkout at `source` (its package and its config/)."""
-    params = []
+    params = ["-p", f"yolopoint.backend:={backend}"] if backend else []
     for flag, value in zip(frontend[::2], frontend[1::2], strict=True):
         params += ["-p", f"{flag.lstrip('-')}:={value}"]
     remaps = [arg for key, topic in TOPICS.items() for name in NODE_INPUTS[key] for arg in ("-r", f"{name}:={topic}")]
@@ -167,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--modes", nargs="+", default=["mono", "stereo"], choices=["mono", "stereo"])
     parser.add_argument("--overload", type=float, default=1.3,
                         help="the throughput run feeds frames this many times faster than vo_offline's rate")
+    parser.add_argument("--backend", help="YOLOPoint's network backend (yolopoint.backend), e.g. openvino_bf16")
     parser.add_argument("--baseline-source", type=Path,
                         help="another checkout whose node runs on the same bag, for a same-run comparison")
     args = parser.parse_args(argv)
@@ -186,8 +190,10 @@ def main(argv: list[str] | None = None) -> int:
             for name in args.frontends:
                 frontend = ["--frontend", name, "--device", "cpu"]  # yolopoint: the bundled weights
                 for mode, (suffix, source) in itertools.product(args.modes, sources):
-                    offline = offline_fps(str(sequence.path), frontend, mode, out)
-                    node = start_node(frontend, mode, out / f"node_{name}_{mode}{suffix.strip(' ()')}.log", source)
+                    backend = args.backend if name == "yolopoint" else None
+                    offline = offline_fps(str(sequence.path), frontend, mode, out, backend)
+                    node = start_node(frontend, mode, out / f"node_{name}_{mode}{suffix.strip(' ()')}.log", source,
+                                      backend)
                     try:
                         camera_rate = play(bag, probe, 1.0, args.frames, mode)
                         overload = max(args.overload * offline / KITTI_HZ, 1.0)
@@ -196,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
                     finally:
                         node.send_signal(2)
                         node.wait(timeout=30)
-                    label = (f"{name}-n" if name == "yolopoint" else name) + suffix
+                    label = (f"{name}-n" + (f" {backend}" if backend else "") if name == "yolopoint" else name) + suffix
                     node_fps[label, mode] = saturated["fps"]
                     rows.append((label, mode, f"{offline:.1f}",
                                  f"{camera_rate['processed']}/{camera_rate['sent']}",
