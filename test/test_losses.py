@@ -14,6 +14,7 @@ from yolopoint_ros.train.losses import (
     bbox_ciou,
     build_targets,
     cell_labels,
+    class_balance_weights,
     descriptor_loss,
     detector_loss,
     object_loss,
@@ -197,3 +198,39 @@ def test_object_loss_without_targets_only_pushes_objectness_down(detect):
     total.backward()
     assert (raw[0].grad[..., 4] > 0).all() and (raw[0].grad[..., :4] == 0).all()
     assert math.isfinite(total.item())
+
+
+def test_class_balance_weights_lift_rare_classes_and_keep_the_mean_over_boxes():
+    counts = [900, 100, 0]
+    weights = class_balance_weights(counts, 0.5)
+    assert weights[1] / weights[0] == pytest.approx(3.0)  # sqrt(900 / 100)
+    assert (weights[:2] * torch.tensor([900.0, 100.0])).sum() / 1000 == pytest.approx(1.0)
+    assert weights[2] == 1.0  # a class without boxes has no cell to weight
+    assert class_balance_weights(counts, 1.0)[1] / class_balance_weights(counts, 1.0)[0] == pytest.approx(9.0)
+    assert torch.equal(class_balance_weights(counts, 0.0), torch.ones(3))
+
+
+def test_class_weights_scale_each_cells_classification_gradient_by_its_targets_class(detect):
+    # Two boxes of the same size far apart (the same cells per anchor): class 0 frequent, class 1 rare.
+    image_hw = (128, 256)
+    targets = torch.tensor([[0.0, 0, 60, 60, 30, 60], [0.0, 1, 188, 60, 30, 60]])
+    grids = [(128 // s, 256 // s) for s in (8, 16, 32)]
+    levels = build_targets(targets, detect.anchors, detect.stride, grids)
+
+    def class_gradient(weights):
+        raw = [torch.zeros(1, 3, ny, nx, 8, requires_grad=True) for ny, nx in grids]
+        total, parts = object_loss(raw, targets, detect.anchors, detect.stride, image_hw, class_weights=weights)
+        parts["cls"].backward()
+        per_class = torch.zeros(2)
+        for m, t in zip(raw, levels, strict=True):
+            per_class.index_add_(0, t.class_id, m.grad[t.image, t.anchor, t.gj, t.gi, 5:].abs().sum(1))
+        return per_class, parts
+
+    plain, plain_parts = class_gradient(None)
+    assert plain[1] / plain[0] == pytest.approx(1.0)  # unweighted: both boxes pull alike
+    weights = class_balance_weights([900, 100, 0], 0.5)
+    balanced, balanced_parts = class_gradient(weights)
+    assert balanced[1] / balanced[0] == pytest.approx(3.0, rel=1e-4)  # the rare class's cells pull 3x harder
+    mean_weight = (weights[0] + weights[1]).item() / 2  # the same cells per box: the mean of the two weights
+    assert balanced_parts["cls"].item() == pytest.approx(plain_parts["cls"].item() * mean_weight)
+    assert balanced_parts["box"] == plain_parts["box"] and balanced_parts["obj"] == plain_parts["obj"]

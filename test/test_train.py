@@ -261,21 +261,29 @@ def test_export_writes_pseudo_ground_truth_inside_each_image(tmp_path):
         assert (np.diff(scores) <= 0).all()  # best first
 
 
-def test_joint_trains_on_folders_with_boxes_then_fine_tunes_on_kitti_with_a_new_detect(tmp_path):
+def test_joint_trains_on_folders_with_boxes_then_fine_tunes_on_kitti_with_a_new_detect(tmp_path, capsys):
     corners = _write_shapes_folder(tmp_path / "images", 3)
     (tmp_path / "points").mkdir()
     (tmp_path / "labels").mkdir()
     for stem, points in corners.items():
         np.savez(tmp_path / "points" / f"{stem}.npz", points=points)
-        (tmp_path / "labels" / f"{stem}.txt").write_text("1 0.5 0.5 0.4 0.5\n0 0.2 0.3 0.1 0.2\n")
+        (tmp_path / "labels" / f"{stem}.txt").write_text("1 0.5 0.5 0.4 0.5\n0 0.2 0.3 0.1 0.2\n0 0.8 0.7 0.1 0.2\n")
     folder_run = tmp_path / "folder_run"
     assert main(["joint", str(folder_run), "--images", str(tmp_path / "images"), "--points", str(tmp_path / "points"),
                  "--labels", str(tmp_path / "labels"), "--names", "box,ring", "--steps", "2", "--batch", "2",
-                 *TINY]) == 0
+                 "--class-balance", "0.5", *TINY]) == 0
     row = _log(folder_run)[-1]
     assert all(row[k] > 0 for k in ("det", "det_warp", "desc_corr", "box", "obj", "cls"))
     _, info = load_checkpoint(folder_run / "last.pth.tar")
     assert info.names == ("box", "ring")
+    # Two boxes to one ring per image: the ring's classification loss weighs sqrt(2) times a box's, mean 1.
+    balance = torch.load(folder_run / "last.pth.tar", weights_only=True)["class_balance"]
+    assert balance["power"] == 0.5 and balance["counts"] == {"box": 6, "ring": 3}
+    assert balance["weights"]["ring"] / balance["weights"]["box"] == pytest.approx(2 ** 0.5)
+    assert (6 * balance["weights"]["box"] + 3 * balance["weights"]["ring"]) / 9 == pytest.approx(1.0)
+    assert main(["joint", str(tmp_path / "refused"), "--images", str(tmp_path / "images"), "--points",
+                 str(tmp_path / "points"), "--class-balance", "0.5", *TINY]) == 2  # no labels: nothing to count
+    assert "--class-balance: the training labels hold no boxes to count" in capsys.readouterr().err
 
     # A KITTI-layout sequence with object labels: 7 classes, so the 2-class Detect layer is replaced, and
     # during the one frozen epoch (2 steps of batch 2 over 3 frames) nothing but Detect may change.

@@ -35,6 +35,7 @@ from yolopoint_ros.train.datasets import (
     KittiSource,
     LabelledImages,
     PairDataset,
+    class_counts,
 )
 from yolopoint_ros.train.distributed import (
     Processes,
@@ -45,7 +46,7 @@ from yolopoint_ros.train.distributed import (
     stop,
 )
 from yolopoint_ros.train.export import ExportConfig, export_folder
-from yolopoint_ros.train.losses import DescriptorLossConfig
+from yolopoint_ros.train.losses import DescriptorLossConfig, class_balance_weights
 from yolopoint_ros.train.shapes import ShapesDataset
 from yolopoint_ros.train.trainer import JointTask, ShapesTask, TrainConfig, Trainer
 
@@ -134,6 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="train only the Detect layer for this many epochs, then everything (default 0)")
     joint.add_argument("--w-desc", type=float, default=1.0, help="descriptor loss weight (1.0)")
     joint.add_argument("--w-obj", type=float, default=1.0, help="object loss weight (1.0)")
+    joint.add_argument("--class-balance", type=float, default=0.0, metavar="POWER",
+                       help="weight each box's classification loss by (1 / boxes of its class in the training "
+                            "labels)^POWER, mean 1 over the boxes: 0.5 square-root inverse frequency, 1 inverse "
+                            "frequency (default 0: unweighted); counts and weights go into every checkpoint")
     joint.add_argument("--mosaic", type=float, default=0.5, help="probability of a 4-image mosaic (0.5)")
     joint.add_argument("--stereo", type=float, default=0.0,
                        help="fraction of pairs that are a frame's left and right views (--kitti with depth: "
@@ -162,11 +167,25 @@ def init_model(path: Path, names: list[str]) -> YOLOPoint:
     return model
 
 
-def _train_config(args: argparse.Namespace, lr: float, freeze_steps: int = 0) -> TrainConfig:
+def _train_config(args: argparse.Namespace, lr: float, freeze_steps: int = 0, record: dict | None = None,
+                  ) -> TrainConfig:
     return TrainConfig(out_dir=args.out, steps=args.steps, batch=args.batch, lr=lr, seed=args.seed,
                        device=args.device, checkpoint_every=args.checkpoint_every, workers=args.workers,
                        freeze_steps=freeze_steps, log_every=args.log_every, micro_batch=args.micro_batch,
-                       sync_bn=args.sync_bn, amp=args.amp, args={k: str(v) for k, v in vars(args).items()})
+                       sync_bn=args.sync_bn, amp=args.amp, args={k: str(v) for k, v in vars(args).items()},
+                       record=record or {})
+
+
+def class_balance(source: LabelledImages | KittiSource, names: list[str], power: float) -> dict:
+    """The checkpoint's record of --class-balance: the power, boxes per class and the weights they give."""
+    if not 0.0 <= power <= 1.0:
+        raise ConfigError(f"--class-balance {power}: a power in [0, 1] (0.5: square-root inverse frequency)")
+    counts = class_counts(source, len(names))
+    if counts.sum() == 0:
+        raise ConfigError("--class-balance: the training labels hold no boxes to count; leave it out")
+    weights = class_balance_weights(counts, power)
+    return {"power": power, "counts": dict(zip(names, counts.tolist(), strict=True)),
+            "weights": dict(zip(names, weights.tolist(), strict=True))}
 
 
 def run_shapes(args: argparse.Namespace, processes: Processes) -> Trainer:
@@ -202,13 +221,16 @@ def run_joint(args: argparse.Namespace, processes: Processes) -> Trainer:
         raise ConfigError(f"--max-gap {args.max_gap}: at least 1 frame")
     dataset = PairDataset(source, args.img_size, seed=args.seed, mosaic_prob=args.mosaic, stereo_prob=args.stereo,
                           temporal_prob=args.temporal, max_gap=args.max_gap)
+    balance = class_balance(source, names, args.class_balance) if args.class_balance else None
     model = init_model(args.init, names) if args.init else build_model(args.variant, len(names))
     task = JointTask(args.w_desc, args.w_obj, DescriptorLossConfig(positive_margin=args.positive_margin,
-                                                                   negative_margin=args.negative_margin))
+                                                                   negative_margin=args.negative_margin),
+                     tuple(balance["weights"].values()) if balance else None)
     steps_per_epoch = math.ceil(len(source) / args.batch)
     lr = args.lr or (1e-4 if args.init else 1e-3)
     return Trainer(model, names, task, task.loss_names, dataset,
-                   _train_config(args, lr, args.freeze_backbone * steps_per_epoch), processes)
+                   _train_config(args, lr, args.freeze_backbone * steps_per_epoch,
+                                 {"class_balance": balance} if balance else None), processes)
 
 
 def run_export(args: argparse.Namespace, processes: Processes) -> int:

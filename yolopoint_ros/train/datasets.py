@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import torch
 
-from yolopoint_ros.classes import KITTI_CLASSES
+from yolopoint_ros.classes import IGNORED_REGION, KITTI_CLASSES
 from yolopoint_ros.data.coco import read_instances
 from yolopoint_ros.data.image_file import read_image_file
 from yolopoint_ros.data.kitti import KittiSequence
@@ -156,6 +156,10 @@ class LabelledImages:
         """M×5 (class_id, x0, y0, x1, y1) pixel boxes of image i (class_id IGNORED_REGION: an ignored region)."""
         return np.zeros((0, 5), np.float32)
 
+    def class_ids(self, i: int) -> np.ndarray:
+        """The class ids of image i's boxes (IGNORED_REGION included), read without the image."""
+        return np.zeros(0, np.float32)
+
     def __getitem__(self, i: int) -> Sample:
         path = self.images[i]
         image = read_image(path)
@@ -176,6 +180,11 @@ class FolderSource(LabelledImages):
             return super().boxes(i, image)
         return read_yolo_labels(self.labels_dir / f"{self.images[i].stem}.txt", image.shape[1], image.shape[0],
                                 self.num_classes)
+
+    def class_ids(self, i: int) -> np.ndarray:
+        if self.labels_dir is None:
+            return super().class_ids(i)
+        return read_yolo_labels(self.labels_dir / f"{self.images[i].stem}.txt", 1, 1, self.num_classes)[:, 0]
 
 
 class CocoSource(LabelledImages):
@@ -205,6 +214,9 @@ class CocoSource(LabelledImages):
                                f"says {entry.width}×{entry.height}; the image does not belong to these annotations")
         return entry.boxes
 
+    def class_ids(self, i: int) -> np.ndarray:
+        return self.instances.images[i].boxes[:, 0]
+
 
 class KittiObjectSource(LabelledImages):
     """The KITTI object detection benchmark's `training` folder: `image_2/NNNNNN.png` and `label_2/NNNNNN.txt`
@@ -217,6 +229,9 @@ class KittiObjectSource(LabelledImages):
 
     def boxes(self, i: int, image: np.ndarray) -> np.ndarray:
         return self.labels[i]
+
+    def class_ids(self, i: int) -> np.ndarray:
+        return self.labels[i][:, 0]
 
 
 class KittiSource:
@@ -250,6 +265,10 @@ class KittiSource:
     def __getitem__(self, i: int) -> Sample:
         return self._sample(*self._locate(i))
 
+    def class_ids(self, i: int) -> np.ndarray:
+        which, local = self._locate(i)
+        return self.sequences[which].gt_boxes(local)[:, 5]
+
     def check_view_pairs(self, kind: str) -> None:
         """Raise unless every sequence can make `kind` ('stereo' or 'temporal') pairs."""
         for sequence in self.sequences:
@@ -266,6 +285,12 @@ class KittiSource:
             other = local + int(rng.choice(gaps))
         views = sequence_views(sequence, local, kind, other)
         return self._sample(which, local, views.first), views
+
+
+def class_counts(source: LabelledImages | KittiSource, num_classes: int) -> np.ndarray:
+    """Boxes per class over every image of a training source (ignored regions left out), from its labels alone."""
+    ids = np.concatenate([source.class_ids(i) for i in range(len(source))] or [np.zeros(0)]).astype(np.int64)
+    return np.bincount(ids[ids != IGNORED_REGION], minlength=num_classes)
 
 
 # ------------------------------------------------------------------------------------------ geometry helpers

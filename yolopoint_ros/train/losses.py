@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -199,13 +200,26 @@ class ObjectLossGains:
 DEFAULT_OBJECT_GAINS = ObjectLossGains()
 
 
+def class_balance_weights(counts: Sequence[int], power: float) -> torch.Tensor:
+    """Per-class weights of the classification loss from the training set's boxes per class: (1 / count)^power,
+    scaled so that the boxes' mean weight is 1 (the loss keeps its size; power 0: all 1, 0.5: square-root
+    inverse frequency, 1: inverse frequency). A class without boxes gets 1 (it has no cell to weight)."""
+    n = torch.as_tensor(counts, dtype=torch.float64)
+    present = n > 0
+    weights = torch.ones_like(n)
+    weights[present] = n[present] ** -power
+    weights[present] *= n[present].sum() / (n[present] * weights[present]).sum()
+    return weights.float()
+
+
 def object_loss(raw_maps: list[torch.Tensor], targets: torch.Tensor, anchors: torch.Tensor, strides: torch.Tensor,
                 image_hw: tuple[int, int], gains: ObjectLossGains = DEFAULT_OBJECT_GAINS,
-                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                class_weights: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The YOLOv5 loss of raw Detect maps (L × B×A×ny×nx×(5+nc)) against T×6 pixel targets (see build_targets).
 
     CIoU box loss, BCE objectness against the detached IoU of each assigned cell (balance 4/1/0.4), BCE
-    classes (one-hot, only when nc > 1). Unlike YOLOv5 the sum is not multiplied by the batch size: the
+    classes (one-hot, only when nc > 1; with class_weights (nc, see class_balance_weights) each assigned cell's
+    BCE row is weighted by its target's class). Unlike YOLOv5 the sum is not multiplied by the batch size: the
     other YOLOPoint losses are means too. Targets of class IGNORED_REGION (KITTI DontCare, COCO crowd) are no
     objects, and the cells whose centres they cover are not background either: they are left out of the
     objectness loss unless a real target is assigned to them. Returns (total, {'box', 'obj', 'cls'}).
@@ -232,7 +246,8 @@ def object_loss(raw_maps: list[torch.Tensor], targets: torch.Tensor, anchors: to
             if num_classes > 1:
                 class_target = torch.zeros_like(cell[:, 5:])
                 class_target[torch.arange(len(t.class_id)), t.class_id] = 1.0
-                l_cls = l_cls + F.binary_cross_entropy_with_logits(cell[:, 5:], class_target)
+                row_weight = None if class_weights is None else class_weights.to(cell)[t.class_id, None]
+                l_cls = l_cls + F.binary_cross_entropy_with_logits(cell[:, 5:], class_target, row_weight)
         l_obj = l_obj + OBJECTNESS_BALANCE[level] * F.binary_cross_entropy_with_logits(prediction[..., 4],
                                                                                       objectness_target, weight)
     area_gain = image_hw[0] * image_hw[1] / 640.0 ** 2

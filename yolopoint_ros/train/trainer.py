@@ -89,11 +89,13 @@ class ShapesTask:
 
 @dataclass
 class JointTask:
-    """L = L_det + L_det,warp + w_desc·(L_corr + L_ncorr) + w_obj·L_obj, the pair in one forward pass."""
+    """L = L_det + L_det,warp + w_desc·(L_corr + L_ncorr) + w_obj·L_obj, the pair in one forward pass;
+    class_weights: one per class for L_obj's classification term (losses.class_balance_weights), or None."""
 
     desc_weight: float = 1.0
     obj_weight: float = 1.0
     descriptor: DescriptorLossConfig = DEFAULT_DESCRIPTOR_LOSS
+    class_weights: tuple[float, ...] | None = None
     loss_names: tuple[str, ...] = field(default=("det", "det_warp", "desc_corr", "desc_ncorr", "box", "obj", "cls"),
                                         init=False)
     valid_masks: tuple[str, ...] = field(default=("valid_mask", "warped_valid_mask"), init=False)
@@ -110,8 +112,9 @@ class JointTask:
         corr, ncorr = descriptor_loss(desc, desc_warped, batch["correspondence"], batch["correspondence_valid"],
                                       self.descriptor)
         detect = network_of(model).model.Detect
+        weights = None if self.class_weights is None else torch.tensor(self.class_weights)
         obj, parts = object_loss([m[:len(images)] for m in out["objects"]], batch["targets"], detect.anchors,
-                                 detect.stride, tuple(images.shape[2:]))
+                                 detect.stride, tuple(images.shape[2:]), class_weights=weights)
         corr, ncorr, obj = (v / share.micro_batches for v in (corr, ncorr, obj))
         parts = {k: v / share.micro_batches for k, v in parts.items()}
         total = det + det_warp + self.desc_weight * (corr + ncorr) + self.obj_weight * obj
@@ -145,6 +148,7 @@ class TrainConfig:
     sync_bn: bool = False
     amp: bool = False
     args: dict = field(default_factory=dict)  # the command line, stored in every checkpoint
+    record: dict = field(default_factory=dict)  # more entries of every checkpoint (e.g. "class_balance")
 
 
 class StepSampler(torch.utils.data.Sampler):
@@ -375,7 +379,8 @@ class Trainer:
                  "fitness": -mean_loss, "best_loss": self.best_loss, "elapsed_s": self.elapsed_s,
                  "torch_rng_state": torch.get_rng_state(), "rank_rng_states": rank_states,
                  "train_args": dict(self.config.args),
-                 "inference": PACKAGE_SETTINGS}  # what this package's networks are measured with (README, Weights)
+                 "inference": PACKAGE_SETTINGS,  # what this package's networks are measured with (README, Weights)
+                 **self.config.record}
         if self.config.amp:
             state["grad_scaler_state"] = self.scaler.state_dict()
         network = network_of(self.model)
