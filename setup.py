@@ -46,6 +46,7 @@ setup(
         "rosbags>=0.10",
         "mcap>=1.1",
         "matplotlib>=3.8",
+        "threadpoolctl>=3.1",
     ],
     extras_require={
         # Without a ROS install: the client library and messages from the pip wheels, and (ros-build) the

@@ -215,6 +215,15 @@ def test_an_unwritable_onnx_cache_exports_for_the_process_only(model, tmp_path):
         torch.testing.assert_close(outputs[key], eager[key], atol=NETWORK_ATOL, rtol=1e-4)
 
 
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+def test_a_runtime_backend_leaves_numpys_blas_one_thread(frontends):
+    from threadpoolctl import threadpool_info
+
+    assert frontends["onnx"]  # built: its constructor set the limit for the process
+    blas = [pool for pool in threadpool_info() if pool["user_api"] == "blas"]
+    assert blas and all(pool["num_threads"] == 1 for pool in blas)
+
+
 def test_unknown_or_misplaced_backends_are_refused(model):
     with pytest.raises(ConfigError, match="backend"):
         YoloPointConfig(backend="tensorrt")

@@ -8,6 +8,7 @@ from collections.abc import Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.base import Features
@@ -73,6 +74,11 @@ class YoloPointFrontend:
         # post-processing fight them for the cores: one stereo pair took 868 ms with 2 torch threads and
         # 115-174 ms with 1 on the loaded 2-core machine (bench/README.md).
         self._torch_threads = 1 if isinstance(self.model, (OnnxNetwork, OpenvinoNetwork)) else None
+        if self._torch_threads:
+            # The same for numpy's BLAS (OpenBLAS), process-wide: its idle threads spin for a while after each call
+            # of the VO step, and the next network run lost a core to them (77 -> 93 ms, bench/README.md). The VO's
+            # matrices are small: one BLAS thread costs it nothing measurable.
+            threadpool_limits(1, user_api="blas")
         kept = [i for i, n in enumerate(class_names) if n != IGNORED_CLASS]
         self.class_names: tuple[str, ...] = tuple(class_names[i] for i in kept)
         # The classes that NMS labels boxes with: the kept ones only, so a DontCare box can neither be reported
