@@ -15,7 +15,12 @@ from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
 from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.config import VOConfig
-from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
+from yolopoint_ros.vo.dynamic_filter import (
+    boxes_in_right_image,
+    dynamic_box_mask,
+    keypoints_in_boxes,
+    keypoints_in_each_box,
+)
 from yolopoint_ros.vo.matching import Matches, match_features
 from yolopoint_ros.vo.mono_map import MonoMap, MonoStep
 from yolopoint_ros.vo.motion import (
@@ -28,6 +33,9 @@ from yolopoint_ros.vo.motion import (
 from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, triangulate_rectified
 from yolopoint_ros.vo.tracks import TrackIdAssigner
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
+
+# A left box's disparity range needs this many stereo matches of its keypoints; fewer: the matcher's bounds.
+MIN_BOX_STEREO_MATCHES = 3
 
 
 @dataclass(frozen=True)
@@ -188,11 +196,32 @@ class VisualOdometry:
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right = None
         if len(detected) > 1:
-            right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
-            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
-            right = detected[1].subset(~drop_right)
+            if source == "model" and not self.config.stereo_right_boxes:
+                right_dynamic_boxes = self._boxes_in_right_image(detected[0], detected[1], left_boxes[box_is_dynamic])
+            else:
+                right_dynamic_boxes = right_boxes[dynamic_box_mask(right_boxes, class_names,
+                                                                   self.config.dynamic_classes)]
+            right = detected[1].subset(~keypoints_in_boxes(detected[1].keypoints_px, right_dynamic_boxes, margin))
         return _Filtered(detected[0].subset(~drop_left), right, detected[0].keypoints_px[drop_left],
                          left_boxes, box_is_dynamic)
+
+    def _boxes_in_right_image(self, left: Features, right: Features, boxes: np.ndarray) -> np.ndarray:
+        """The left image's dynamic boxes swept over their objects' disparity ranges into the right image. A box's
+        range is that of the stereo matches of the left keypoints inside it (which the filter drops from the VO,
+        but which still show where the object is on the right); the matcher's bounds where fewer match."""
+        config = self.config
+        ranges = np.tile(np.float32([config.min_disparity_px, config.max_disparity_px]), (len(boxes), 1))
+        in_box = keypoints_in_each_box(left.keypoints_px, boxes, config.box_margin_px)
+        on_objects = in_box.any(axis=1)
+        if on_objects.any() and len(right):
+            inside, right_rectified = self._rectified(left.subset(on_objects), 0), self._rectified(right, 1)
+            pairs = self._match(inside, right_rectified,
+                                stereo_candidates(inside.keypoints_px, right_rectified.keypoints_px, config))
+            disparity = inside.keypoints_px[pairs.index_a, 0] - right_rectified.keypoints_px[pairs.index_b, 0]
+            for box, members in enumerate(in_box[on_objects][pairs.index_a].T):
+                if members.sum() >= MIN_BOX_STEREO_MATCHES:
+                    ranges[box] = disparity[members].min(), disparity[members].max()
+        return boxes_in_right_image(boxes, ranges, self.camera.width, config.box_margin_px)
 
     def _rectified(self, features: Features, side: int) -> Features:
         """Features with their keypoints moved into the rectified camera (the same object for rectified images)."""
