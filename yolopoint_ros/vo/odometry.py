@@ -178,14 +178,12 @@ class VisualOdometry:
         """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images."""
         source = self.config.box_source
         left_boxes = detected[0].boxes
-        right_boxes = detected[1].boxes if len(detected) > 1 else None
         class_names: tuple[str, ...] = tuple(self.frontend.class_names)
         if source == "gt":
             # Labels exist for image_0 only; a right keypoint on an object can only survive by mismatching
             # a static left keypoint, which the epipolar constraint and mutual NN make rare.
             no_labels = frame.gt_boxes is None
             left_boxes = np.zeros((0, 6), np.float32) if no_labels else np.asarray(frame.gt_boxes, np.float32)
-            right_boxes = left_boxes
             class_names = KITTI_CLASSES
         box_is_dynamic = dynamic_box_mask(left_boxes, class_names, self.config.dynamic_classes)
         if source == "none":
@@ -196,20 +194,23 @@ class VisualOdometry:
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right = None
         if len(detected) > 1:
-            if source == "model" and not self.config.stereo_right_boxes:
-                right_dynamic_boxes = self._boxes_in_right_image(detected[0], detected[1], left_boxes[box_is_dynamic])
-            else:
-                right_dynamic_boxes = right_boxes[dynamic_box_mask(right_boxes, class_names,
-                                                                   self.config.dynamic_classes)]
+            # gt: the left image's labels, unmoved
+            right_dynamic_boxes = (self.right_dynamic_boxes(detected[0], detected[1]) if source == "model"
+                                   else left_boxes[box_is_dynamic])
             right = detected[1].subset(~keypoints_in_boxes(detected[1].keypoints_px, right_dynamic_boxes, margin))
         return _Filtered(detected[0].subset(~drop_left), right, detected[0].keypoints_px[drop_left],
                          left_boxes, box_is_dynamic)
 
-    def _boxes_in_right_image(self, left: Features, right: Features, boxes: np.ndarray) -> np.ndarray:
-        """The left image's dynamic boxes swept over their objects' disparity ranges into the right image. A box's
-        range is that of the stereo matches of the left keypoints inside it (which the filter drops from the VO,
-        but which still show where the object is on the right); the matcher's bounds where fewer match."""
+    def right_dynamic_boxes(self, left: Features, right: Features) -> np.ndarray:
+        """The dynamic-class boxes of a stereo pair's right image: its own (stereo_right_boxes), else the left
+        image's swept over their objects' disparity ranges (boxes_in_right_image). A box's range is that of the
+        stereo matches of the left keypoints inside it, which the filter drops from the VO but which still show
+        where the object is on the right; the matcher's bounds where fewer match."""
         config = self.config
+        class_names = tuple(self.frontend.class_names)
+        if config.stereo_right_boxes:
+            return right.boxes[dynamic_box_mask(right.boxes, class_names, config.dynamic_classes)]
+        boxes = left.boxes[dynamic_box_mask(left.boxes, class_names, config.dynamic_classes)]
         ranges = np.tile(np.float32([config.min_disparity_px, config.max_disparity_px]), (len(boxes), 1))
         in_box = keypoints_in_each_box(left.keypoints_px, boxes, config.box_margin_px)
         on_objects = in_box.any(axis=1)
