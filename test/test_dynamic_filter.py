@@ -3,7 +3,7 @@
 import numpy as np
 
 from yolopoint_ros.classes import DEFAULT_DYNAMIC_CLASSES, KITTI_CLASSES
-from yolopoint_ros.vo.dynamic_filter import boxes_in_right_image, dynamic_box_mask, keypoints_in_boxes
+from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 
 
 def box(x_min: float, y_min: float, x_max: float, y_max: float, class_name: str) -> list[float]:
@@ -48,15 +48,3 @@ def test_no_boxes_or_no_keypoints():
     assert keypoints_in_boxes(np.ones((3, 2), np.float32), np.zeros((0, 6), np.float32), 5.0).tolist() == [False] * 3
     assert keypoints_in_boxes(np.zeros((0, 2), np.float32), np.array([box(0, 0, 9, 9, "Car")]), 5.0).shape == (0,)
     assert dynamic_box_mask(np.zeros((0, 6), np.float32), KITTI_CLASSES, DEFAULT_DYNAMIC_CLASSES).shape == (0,)
-
-
-def test_left_boxes_are_swept_over_their_disparity_range_into_the_right_image():
-    width = 1241
-    boxes = np.array([box(400, 100, 500, 200, "Car"),  # in the middle: [x_min - d_max, x_max - d_min]
-                      box(900, 150, 1240, 370, "Truck"),  # leaving the left image on the right: to the border
-                      box(0, 120, 300, 375, "Truck")], np.float32)  # leaving on the left: cut anyway
-    ranges = np.array([[20, 35], [40, 120], [60, 200]], np.float32)
-    right = boxes_in_right_image(boxes, ranges, width, margin_px=5.0)
-    np.testing.assert_allclose(right[:, :4], [[365, 100, 480, 200], [780, 150, 1240, 370], [-200, 120, 240, 375]])
-    np.testing.assert_array_equal(right[:, 4:], boxes[:, 4:])
-    assert boxes_in_right_image(np.zeros((0, 6), np.float32), np.zeros((0, 2)), width, 5.0).shape == (0, 6)

@@ -15,12 +15,7 @@ from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
 from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.config import VOConfig
-from yolopoint_ros.vo.dynamic_filter import (
-    boxes_in_right_image,
-    dynamic_box_mask,
-    keypoints_in_boxes,
-    keypoints_in_each_box,
-)
+from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 from yolopoint_ros.vo.matching import Matches, match_features
 from yolopoint_ros.vo.mono_map import MonoMap, MonoStep
 from yolopoint_ros.vo.motion import (
@@ -33,9 +28,6 @@ from yolopoint_ros.vo.motion import (
 from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, triangulate_rectified
 from yolopoint_ros.vo.tracks import TrackIdAssigner
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
-
-# A left box's disparity range needs this many stereo matches of its keypoints; fewer: the matcher's bounds.
-MIN_BOX_STEREO_MATCHES = 3
 
 
 @dataclass(frozen=True)
@@ -51,9 +43,10 @@ class _Tracked:
 class _Filtered:
     left: Features
     right: Features | None
-    dynamic_keypoints_px: np.ndarray
+    dynamic: Features  # the left keypoints the filter removed
     boxes: np.ndarray
     dynamic_box_mask: np.ndarray
+    stereo_left: Features  # what the stereo matching sees: `left`, or `left` then `dynamic` (carry-over mode)
 
 
 class VisualOdometry:
@@ -82,6 +75,7 @@ class VisualOdometry:
         self._T_world_cam = np.eye(4)
         self._last_good_step = np.eye(4)
         self._previous: _Tracked | None = None
+        self._previous_dynamic: Features | None = None
         if self._mono is not None:
             self._mono.reset()
 
@@ -116,7 +110,8 @@ class VisualOdometry:
         left = self._rectified(filtered.left, 0)
         points_cam = np.full((len(left), 3), np.nan)
         if stereo:
-            points_cam = self._triangulate(left, self._rectified(filtered.right, 1), frame)
+            points_cam = self._triangulate(self._rectified(filtered.stereo_left, 0),
+                                           self._rectified(filtered.right, 1), frame)[:len(left)]
         temporal = Matches.empty()
         if self._previous is not None:
             temporal = self._match(self._previous.features, left)
@@ -142,6 +137,7 @@ class VisualOdometry:
             self._last_good_step = step
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
+        self._previous_dynamic = filtered.dynamic
         if state is TrackingState.LOST:
             covariance = lost_step_covariance(step, self.config)
         else:  # the first frame's identity step is exact by definition: give it the reference covariance
@@ -152,7 +148,7 @@ class VisualOdometry:
         return FrameResult(
             stamp_s=frame.stamp_s, index=frame.index, T_world_cam=self._T_world_cam.copy(), T_prev_cam=step,
             state=state, features=filtered.left, track_ids=track_ids,
-            dynamic_keypoints_px=filtered.dynamic_keypoints_px,
+            dynamic_keypoints_px=filtered.dynamic.keypoints_px,
             boxes=filtered.boxes, dynamic_box_mask=filtered.dynamic_box_mask, num_matches=len(temporal),
             num_inliers=num_inliers, covariance=covariance, points_cam=points_cam, inlier_mask=inlier_mask,
             timings_ms=timings, map_points=int(np.isfinite(points_cam[:, 0]).sum()) if not stereo else 0,
@@ -175,54 +171,55 @@ class VisualOdometry:
                              "images differ in size; give a rectified pair")
 
     def _filter(self, detected: list[Features], frame: Frame) -> _Filtered:
-        """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images."""
+        """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images.
+
+        A stereo pair without the right image's boxes (stereo_right_boxes false) is filtered by carrying over
+        instead: a left keypoint that matches one that was dynamic in the previous frame stays dynamic (an object
+        the detector misses for a frame stays masked), and the stereo matching sees the dynamic left keypoints
+        too, so the right image's object keypoints pair with their own partners, then are dropped with them.
+        """
         source = self.config.box_source
         left_boxes = detected[0].boxes
+        right_boxes = detected[1].boxes if len(detected) > 1 else None
         class_names: tuple[str, ...] = tuple(self.frontend.class_names)
         if source == "gt":
             # Labels exist for image_0 only; a right keypoint on an object can only survive by mismatching
             # a static left keypoint, which the epipolar constraint and mutual NN make rare.
             no_labels = frame.gt_boxes is None
             left_boxes = np.zeros((0, 6), np.float32) if no_labels else np.asarray(frame.gt_boxes, np.float32)
+            right_boxes = left_boxes
             class_names = KITTI_CLASSES
         box_is_dynamic = dynamic_box_mask(left_boxes, class_names, self.config.dynamic_classes)
         if source == "none":
             left = detected[0]
-            return _Filtered(left, detected[1] if len(detected) > 1 else None, np.zeros((0, 2), np.float32),
-                             left_boxes, box_is_dynamic)
+            return _Filtered(left, detected[1] if len(detected) > 1 else None, left.subset(np.zeros(len(left), bool)),
+                             left_boxes, box_is_dynamic, left)
         margin = self.config.box_margin_px
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right = None
-        if len(detected) > 1:
-            # gt: the left image's labels, unmoved
-            right_dynamic_boxes = (self.right_dynamic_boxes(detected[0], detected[1]) if source == "model"
-                                   else left_boxes[box_is_dynamic])
-            right = detected[1].subset(~keypoints_in_boxes(detected[1].keypoints_px, right_dynamic_boxes, margin))
-        return _Filtered(detected[0].subset(~drop_left), right, detected[0].keypoints_px[drop_left],
-                         left_boxes, box_is_dynamic)
+        carry_over = len(detected) > 1 and source == "model" and not self.config.stereo_right_boxes
+        if carry_over:
+            drop_left |= self._carried_over(detected[0], drop_left)
+            right = detected[1]
+        elif len(detected) > 1:
+            right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
+            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
+            right = detected[1].subset(~drop_right)
+        left, dynamic = detected[0].subset(~drop_left), detected[0].subset(drop_left)
+        stereo_left = detected[0].subset(np.concatenate([np.flatnonzero(~drop_left), np.flatnonzero(drop_left)])) \
+            if carry_over else left
+        return _Filtered(left, right, dynamic, left_boxes, box_is_dynamic, stereo_left)
 
-    def right_dynamic_boxes(self, left: Features, right: Features) -> np.ndarray:
-        """The dynamic-class boxes of a stereo pair's right image: its own (stereo_right_boxes), else the left
-        image's swept over their objects' disparity ranges (boxes_in_right_image). A box's range is that of the
-        stereo matches of the left keypoints inside it, which the filter drops from the VO but which still show
-        where the object is on the right; the matcher's bounds where fewer match."""
-        config = self.config
-        class_names = tuple(self.frontend.class_names)
-        if config.stereo_right_boxes:
-            return right.boxes[dynamic_box_mask(right.boxes, class_names, config.dynamic_classes)]
-        boxes = left.boxes[dynamic_box_mask(left.boxes, class_names, config.dynamic_classes)]
-        ranges = np.tile(np.float32([config.min_disparity_px, config.max_disparity_px]), (len(boxes), 1))
-        in_box = keypoints_in_each_box(left.keypoints_px, boxes, config.box_margin_px)
-        on_objects = in_box.any(axis=1)
-        if on_objects.any() and len(right):
-            inside, right_rectified = self._rectified(left.subset(on_objects), 0), self._rectified(right, 1)
-            pairs = self._match(inside, right_rectified,
-                                stereo_candidates(inside.keypoints_px, right_rectified.keypoints_px, config))
-            disparity = inside.keypoints_px[pairs.index_a, 0] - right_rectified.keypoints_px[pairs.index_b, 0]
-            for box, members in enumerate(in_box[on_objects][pairs.index_a].T):
-                if members.sum() >= MIN_BOX_STEREO_MATCHES:
-                    ranges[box] = disparity[members].min(), disparity[members].max()
-        return boxes_in_right_image(boxes, ranges, self.camera.width, config.box_margin_px)
+    def _carried_over(self, left: Features, in_boxes: np.ndarray) -> np.ndarray:
+        """Bool per left keypoint outside the boxes: it matches (mutual NN) one that was dynamic in the previous
+        frame."""
+        carried = np.zeros(len(left), bool)
+        previous = self._previous_dynamic
+        if previous is None or len(previous) == 0 or in_boxes.all():
+            return carried
+        outside = np.flatnonzero(~in_boxes)
+        carried[outside[self._match(previous, left.subset(outside)).index_b]] = True
+        return carried
 
     def _rectified(self, features: Features, side: int) -> Features:
         """Features with their keypoints moved into the rectified camera (the same object for rectified images)."""
