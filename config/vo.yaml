@@ -61,9 +61,9 @@ yolopoint_vo:
     max_disparity_px: 256.0
     # stereo: triangulated points farther than this are not used
     max_depth_m: 80.0
-    # stereo: detect objects in the right image too; false: its keypoints only (faster, objects beside the
-    # camera leak into the stereo matches)
-    stereo_right_boxes: true
+    # stereo: detect objects in the right image too; false: its keypoints only, masked through the left
+    # image's dynamic keypoints carried over from the previous frame (faster)
+    stereo_right_boxes: false
     # PnP RANSAC reprojection threshold
     pnp_reprojection_px: 1.0
     # PnP RANSAC iterations

@@ -1,9 +1,18 @@
 """The dynamic-box filter: exactly the keypoints inside dynamic boxes (plus margin) are dropped."""
 
 import numpy as np
+import pytest
 
 from yolopoint_ros.classes import DEFAULT_DYNAMIC_CLASSES, KITTI_CLASSES
+from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.features.factory import make_frontend
+from yolopoint_ros.tools import kitti_synth
+from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
+from yolopoint_ros.vo.odometry import VisualOdometry
+from yolopoint_ros.vo.types import FrameResult
+
+ALONGSIDE_FRAMES = 14  # the bundled model's left boxes miss the truck beside the camera at frames 13-17 (seed 0)
 
 
 def box(x_min: float, y_min: float, x_max: float, y_max: float, class_name: str) -> list[float]:
@@ -48,3 +57,63 @@ def test_no_boxes_or_no_keypoints():
     assert keypoints_in_boxes(np.ones((3, 2), np.float32), np.zeros((0, 6), np.float32), 5.0).tolist() == [False] * 3
     assert keypoints_in_boxes(np.zeros((0, 2), np.float32), np.array([box(0, 0, 9, 9, "Car")]), 5.0).shape == (0,)
     assert dynamic_box_mask(np.zeros((0, 6), np.float32), KITTI_CLASSES, DEFAULT_DYNAMIC_CLASSES).shape == (0,)
+
+
+@pytest.fixture(scope="module")
+def alongside(tmp_path_factory) -> KittiSequence:
+    """`alongside` seed 0 with exact depth: a truck beside the camera (cut by the left border), one ahead, cars."""
+    root = tmp_path_factory.mktemp("alongside")
+    assert kitti_synth.main([str(root), "--frames", str(ALONGSIDE_FRAMES), "--seed", "0", "--scenario", "alongside",
+                             "--depth"]) == 0
+    return KittiSequence(root / "sequences" / "00")
+
+
+@pytest.fixture(scope="module")
+def alongside_run(alongside) -> list[FrameResult]:
+    """The stereo VO at its defaults (the right image through the keypoint part of the network only)."""
+    vo = VisualOdometry(make_frontend("yolopoint", device="cpu"), alongside.camera)
+    assert not vo.config.stereo_right_boxes
+    return [vo.process(kitti_frame(alongside, i)) for i in range(len(alongside))]
+
+
+def test_right_keypoints_on_objects_the_left_boxes_see_give_no_static_point_its_depth(alongside, alongside_run):
+    camera = alongside.camera
+    fb = camera.fx * camera.baseline_m
+    checked = on_objects = 0
+    for i, result in enumerate(alongside_run):
+        has_point = np.isfinite(result.points_cam[:, 2])
+        u, v = result.features.keypoints_px[has_point].T
+        # The right pixel each static point was triangulated from, and (ground truth) where the surface seen there
+        # is in the left image: on an object if that is inside a dynamic box and not hidden there.
+        u_right = np.rint(u - fb / result.points_cam[has_point, 2]).astype(int)
+        rows = np.rint(v).astype(int)
+        depth_right = alongside.depth(i, 1)[rows, u_right]
+        u_seen = np.rint(u_right + fb / np.maximum(depth_right, 1e-3)).astype(int)
+        in_view = (depth_right > 0) & (u_seen < camera.width)
+        visible = np.zeros(len(u), bool)
+        visible[in_view] = (np.abs(alongside.depth(i, 0)[rows[in_view], u_seen[in_view]] - depth_right[in_view])
+                            < 0.05 * depth_right[in_view])
+        boxes = result.boxes[result.dynamic_box_mask]
+        on_objects += (visible & keypoints_in_boxes(np.stack([u_seen, rows], axis=1).astype(np.float32), boxes,
+                                                    0.0)).sum()
+        checked += has_point.sum()
+    # measured: 0 of 2.6k points; 9 without any right-image mask (main before the carry-over), 5 with the
+    # network's boxes on the right image (stereo_right_boxes)
+    assert checked > 1000 and on_objects <= 0.001 * checked, (on_objects, checked)
+
+
+def test_an_object_the_left_boxes_miss_for_a_frame_stays_masked(alongside, alongside_run):
+    missed = []  # per frame that leaves 20 or more of the truck's keypoints outside its boxes: the carried share
+    for i, result in enumerate(alongside_run):
+        truck = np.array([box for box in alongside.gt_boxes(i) if box[0] == 0 and box[2] > 300])  # the one beside
+        boxes = result.boxes[result.dynamic_box_mask]
+        # The truck's keypoints outside every dynamic box of this frame: dynamic only if carried over.
+        static = keypoints_in_boxes(result.features.keypoints_px, truck, 0.0) \
+            & ~keypoints_in_boxes(result.features.keypoints_px, boxes, 5.0)
+        carried = keypoints_in_boxes(result.dynamic_keypoints_px, truck, 0.0) \
+            & ~keypoints_in_boxes(result.dynamic_keypoints_px, boxes, 5.0)
+        if static.sum() + carried.sum() >= 20:
+            missed.append(carried.sum() / (static.sum() + carried.sum()))
+    # measured: 2 such frames (2 and 13, where the boxes lose the truck's near half), 74-77 % carried; with the
+    # right image's own boxes (stereo_right_boxes) nothing is carried: all of them are static
+    assert missed and min(missed) >= 0.6, missed

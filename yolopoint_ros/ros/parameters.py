@@ -117,8 +117,8 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("min_disparity_px", "stereo: smallest accepted disparity", 0.0, 4096.0),
     _vo("max_disparity_px", "stereo: largest accepted disparity", 0.0, 4096.0),
     _vo("max_depth_m", "stereo: triangulated points farther than this are not used", 0.0, 1.0e4),
-    _vo("stereo_right_boxes", "stereo: detect objects in the right image too; false: its keypoints only "
-        "(faster, objects beside the camera leak into the stereo matches)"),
+    _vo("stereo_right_boxes", "stereo: detect objects in the right image too; false: its keypoints only, "
+        "masked through the left image's dynamic keypoints carried over from the previous frame (faster)"),
     _vo("pnp_reprojection_px", "PnP RANSAC reprojection threshold", 0.0, 50.0),
     _vo("pnp_iterations", "PnP RANSAC iterations", 10, 100000),
     _vo("pnp_confidence", "PnP RANSAC confidence", 0.0, 1.0),

@@ -45,10 +45,11 @@ class VOConfig:
     # keypoint positions as matched) and search radius px [1, 10] around the matched right keypoint.
     stereo_patch_radius_px: int = 5
     stereo_search_radius_px: int = 2
-    # Stereo: detect objects in the right image too (its own dynamic filter). False runs it through the
-    # keypoint part of the network only: ~a fifth less network time per pair, but keypoints of objects beside
-    # the camera then leak into the stereo matches (bench/README.md: `alongside` t_rel 14.6 -> 30 %).
-    stereo_right_boxes: bool = True
+    # Stereo: detect objects in the right image too, whose own boxes then mask its keypoints. False runs it through
+    # the keypoint part of the network only (~a fifth less network time per pair) and filters by carrying over: a
+    # left keypoint matching one that was dynamic in the previous frame stays dynamic, and the stereo matching sees
+    # the dynamic left keypoints too, so the right image's object keypoints pair with them and are dropped.
+    stereo_right_boxes: bool = False
     # PnP RANSAC: reprojection threshold px (0, 50], iterations [10, 100000], confidence (0, 1).
     pnp_reprojection_px: float = 1.0
     pnp_iterations: int = 200
