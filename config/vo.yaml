@@ -63,7 +63,7 @@ yolopoint_vo:
     max_depth_m: 80.0
     # stereo: detect objects in the right image too; false: its keypoints only, masked through the left
     # image's dynamic keypoints carried over from the previous frame (faster)
-    stereo_right_boxes: false
+    stereo_right_boxes: true
     # PnP RANSAC reprojection threshold
     pnp_reprojection_px: 1.0
     # PnP RANSAC iterations

@@ -8,6 +8,7 @@ from yolopoint_ros.data.kitti import KittiSequence
 from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.tools.vo_offline import kitti_frame
+from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import FrameResult
@@ -70,9 +71,8 @@ def alongside(tmp_path_factory) -> KittiSequence:
 
 @pytest.fixture(scope="module")
 def alongside_run(alongside) -> list[FrameResult]:
-    """The stereo VO at its defaults (the right image through the keypoint part of the network only)."""
-    vo = VisualOdometry(make_frontend("yolopoint", device="cpu"), alongside.camera)
-    assert not vo.config.stereo_right_boxes
+    """The stereo VO with the right image through the keypoint part of the network only."""
+    vo = VisualOdometry(make_frontend("yolopoint", device="cpu"), alongside.camera, VOConfig(stereo_right_boxes=False))
     return [vo.process(kitti_frame(alongside, i)) for i in range(len(alongside))]
 
 

@@ -48,8 +48,9 @@ class VOConfig:
     # Stereo: detect objects in the right image too, whose own boxes then mask its keypoints. False runs it through
     # the keypoint part of the network only (~a fifth less network time per pair) and filters by carrying over: a
     # left keypoint matching one that was dynamic in the previous frame stays dynamic, and the stereo matching sees
-    # the dynamic left keypoints too, so the right image's object keypoints pair with them and are dropped.
-    stereo_right_boxes: bool = False
+    # the dynamic left keypoints too, so the right image's object keypoints pair with them and are dropped
+    # (bench/README.md: better on `alongside` and `highway`, worse on `urban` seed 0).
+    stereo_right_boxes: bool = True
     # PnP RANSAC: reprojection threshold px (0, 50], iterations [10, 100000], confidence (0, 1).
     pnp_reprojection_px: float = 1.0
     pnp_iterations: int = 200

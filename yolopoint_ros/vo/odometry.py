@@ -29,6 +29,9 @@ from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, trian
 from yolopoint_ros.vo.tracks import TrackIdAssigner
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
 
+# A dynamic keypoint is carried over to a keypoint of the next frame at most this far away (px, both axes).
+CARRY_OVER_RADIUS_PX = 30.0
+
 
 @dataclass(frozen=True)
 class _Tracked:
@@ -211,14 +214,17 @@ class VisualOdometry:
         return _Filtered(left, right, dynamic, left_boxes, box_is_dynamic, stereo_left)
 
     def _carried_over(self, left: Features, in_boxes: np.ndarray) -> np.ndarray:
-        """Bool per left keypoint outside the boxes: it matches (mutual NN) one that was dynamic in the previous
-        frame."""
+        """Bool per left keypoint outside the boxes: it matches (mutual NN among the pairs within
+        CARRY_OVER_RADIUS_PX) one that was dynamic in the previous frame."""
         carried = np.zeros(len(left), bool)
         previous = self._previous_dynamic
         if previous is None or len(previous) == 0 or in_boxes.all():
             return carried
         outside = np.flatnonzero(~in_boxes)
-        carried[outside[self._match(previous, left.subset(outside)).index_b]] = True
+        current = left.subset(outside)
+        offsets = np.abs(previous.keypoints_px[:, None, :] - current.keypoints_px[None, :, :]).max(axis=2)
+        near = np.nonzero(offsets <= CARRY_OVER_RADIUS_PX)
+        carried[outside[self._match(previous, current, near).index_b]] = True
         return carried
 
     def _rectified(self, features: Features, side: int) -> Features:
