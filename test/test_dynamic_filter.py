@@ -1,4 +1,5 @@
-"""The dynamic-box filter: exactly the keypoints inside dynamic boxes (plus margin) are dropped."""
+"""The dynamic-box filter: exactly the keypoints inside dynamic boxes (plus margin) are dropped; on real frames, a
+stereo pair without the right image's boxes is masked by carrying dynamic keypoints over."""
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import FrameResult
 
-ALONGSIDE_FRAMES = 14  # the bundled model's left boxes miss the truck beside the camera at frames 13-17 (seed 0)
+ALONGSIDE_FRAMES = 14  # the bundled model's left boxes lose the near half of the truck beside at frames 2 and 13
 
 
 def box(x_min: float, y_min: float, x_max: float, y_max: float, class_name: str) -> list[float]:
