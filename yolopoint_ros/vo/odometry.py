@@ -222,8 +222,9 @@ class VisualOdometry:
             return carried
         outside = np.flatnonzero(~in_boxes)
         current = left.subset(outside)
-        offsets = np.abs(previous.keypoints_px[:, None, :] - current.keypoints_px[None, :, :]).max(axis=2)
-        near = np.nonzero(offsets <= CARRY_OVER_RADIUS_PX)
+        before, now = previous.keypoints_px, current.keypoints_px
+        near = np.nonzero((np.abs(before[:, 0:1] - now[:, 0]) <= CARRY_OVER_RADIUS_PX)
+                          & (np.abs(before[:, 1:2] - now[:, 1]) <= CARRY_OVER_RADIUS_PX))
         carried[outside[self._match(previous, current, near).index_b]] = True
         return carried
 
