@@ -29,6 +29,9 @@ from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, trian
 from yolopoint_ros.vo.tracks import TrackIdAssigner
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
 
+# A dynamic keypoint is carried over to a keypoint of the next frame at most this far away (px, both axes).
+CARRY_OVER_RADIUS_PX = 30.0
+
 
 @dataclass(frozen=True)
 class _Tracked:
@@ -43,9 +46,10 @@ class _Tracked:
 class _Filtered:
     left: Features
     right: Features | None
-    dynamic_keypoints_px: np.ndarray
+    dynamic: Features  # the left keypoints the filter removed
     boxes: np.ndarray
     dynamic_box_mask: np.ndarray
+    stereo_left: Features  # what the stereo matching sees: `left`, or `left` then `dynamic` (carry-over mode)
 
 
 class VisualOdometry:
@@ -74,6 +78,7 @@ class VisualOdometry:
         self._T_world_cam = np.eye(4)
         self._last_good_step = np.eye(4)
         self._previous: _Tracked | None = None
+        self._previous_dynamic: Features | None = None
         if self._mono is not None:
             self._mono.reset()
 
@@ -108,7 +113,8 @@ class VisualOdometry:
         left = self._rectified(filtered.left, 0)
         points_cam = np.full((len(left), 3), np.nan)
         if stereo:
-            points_cam = self._triangulate(left, self._rectified(filtered.right, 1), frame)
+            points_cam = self._triangulate(self._rectified(filtered.stereo_left, 0),
+                                           self._rectified(filtered.right, 1), frame)[:len(left)]
         temporal = Matches.empty()
         if self._previous is not None:
             temporal = self._match(self._previous.features, left)
@@ -134,6 +140,7 @@ class VisualOdometry:
             self._last_good_step = step
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
+        self._previous_dynamic = filtered.dynamic
         if state is TrackingState.LOST:
             covariance = lost_step_covariance(step, self.config)
         else:  # the first frame's identity step is exact by definition: give it the reference covariance
@@ -144,7 +151,7 @@ class VisualOdometry:
         return FrameResult(
             stamp_s=frame.stamp_s, index=frame.index, T_world_cam=self._T_world_cam.copy(), T_prev_cam=step,
             state=state, features=filtered.left, track_ids=track_ids,
-            dynamic_keypoints_px=filtered.dynamic_keypoints_px,
+            dynamic_keypoints_px=filtered.dynamic.keypoints_px,
             boxes=filtered.boxes, dynamic_box_mask=filtered.dynamic_box_mask, num_matches=len(temporal),
             num_inliers=num_inliers, covariance=covariance, points_cam=points_cam, inlier_mask=inlier_mask,
             timings_ms=timings, map_points=int(np.isfinite(points_cam[:, 0]).sum()) if not stereo else 0,
@@ -167,7 +174,13 @@ class VisualOdometry:
                              "images differ in size; give a rectified pair")
 
     def _filter(self, detected: list[Features], frame: Frame) -> _Filtered:
-        """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images."""
+        """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images.
+
+        A stereo pair without the right image's boxes (stereo_right_boxes false) is filtered by carrying over
+        instead: a left keypoint that matches one that was dynamic in the previous frame stays dynamic (an object
+        the detector misses for a frame stays masked), and the stereo matching sees the dynamic left keypoints
+        too, so the right image's object keypoints pair with their own partners, then are dropped with them.
+        """
         source = self.config.box_source
         left_boxes = detected[0].boxes
         right_boxes = detected[1].boxes if len(detected) > 1 else None
@@ -182,17 +195,38 @@ class VisualOdometry:
         box_is_dynamic = dynamic_box_mask(left_boxes, class_names, self.config.dynamic_classes)
         if source == "none":
             left = detected[0]
-            return _Filtered(left, detected[1] if len(detected) > 1 else None, np.zeros((0, 2), np.float32),
-                             left_boxes, box_is_dynamic)
+            return _Filtered(left, detected[1] if len(detected) > 1 else None, left.subset(np.zeros(len(left), bool)),
+                             left_boxes, box_is_dynamic, left)
         margin = self.config.box_margin_px
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right = None
-        if len(detected) > 1:
+        carry_over = len(detected) > 1 and source == "model" and not self.config.stereo_right_boxes
+        if carry_over:
+            drop_left |= self._carried_over(detected[0], drop_left)
+            right = detected[1]
+        elif len(detected) > 1:
             right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
             drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
             right = detected[1].subset(~drop_right)
-        return _Filtered(detected[0].subset(~drop_left), right, detected[0].keypoints_px[drop_left],
-                         left_boxes, box_is_dynamic)
+        left, dynamic = detected[0].subset(~drop_left), detected[0].subset(drop_left)
+        stereo_left = detected[0].subset(np.concatenate([np.flatnonzero(~drop_left), np.flatnonzero(drop_left)])) \
+            if carry_over else left
+        return _Filtered(left, right, dynamic, left_boxes, box_is_dynamic, stereo_left)
+
+    def _carried_over(self, left: Features, in_boxes: np.ndarray) -> np.ndarray:
+        """Bool per left keypoint outside the boxes: it matches (mutual NN among the pairs within
+        CARRY_OVER_RADIUS_PX) one that was dynamic in the previous frame."""
+        carried = np.zeros(len(left), bool)
+        previous = self._previous_dynamic
+        if previous is None or len(previous) == 0 or in_boxes.all():
+            return carried
+        outside = np.flatnonzero(~in_boxes)
+        current = left.subset(outside)
+        before, now = previous.keypoints_px, current.keypoints_px
+        near = np.nonzero((np.abs(before[:, 0:1] - now[:, 0]) <= CARRY_OVER_RADIUS_PX)
+                          & (np.abs(before[:, 1:2] - now[:, 1]) <= CARRY_OVER_RADIUS_PX))
+        carried[outside[self._match(previous, current, near).index_b]] = True
+        return carried
 
     def _rectified(self, features: Features, side: int) -> Features:
         """Features with their keypoints moved into the rectified camera (the same object for rectified images)."""
