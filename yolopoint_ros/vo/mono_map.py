@@ -27,6 +27,9 @@ _SEARCH_RADIUS_PX_PER_THRESHOLD = 2.0
 # The two-view motion of a step is taken when it reprojects at least this share of the map points that PnP's
 # pose reprojects (measured on urban seed 0: the ambiguous two-view motions, 2-5 deg off, reach under 0.4).
 _TWO_VIEW_MAP_SUPPORT = 0.5
+# A re-initialisation's rotation may differ from the lost frames' steps since its keyframe by this much per frame
+# (measured on urban seed 51: those steps err 0.1-0.4 deg each; a wrong re-initialisation was 6.4 deg off over 3).
+_REINIT_ROTATION_DEG_PER_FRAME = 1.0
 
 
 @dataclass(frozen=True)
@@ -146,7 +149,7 @@ class MonoMap:
         x_cur = normalized(features.keypoints_px, self.camera)
         tracks = self._tracks.carried(temporal, len(features))
         if not self._initialized:
-            return self._initialize(features, x_cur, track_ids)
+            return self._initialize(features, x_cur, track_ids, self._lost_step(features, temporal))
         unseen = self._unseen_points(temporal)
         known = np.flatnonzero(np.isfinite(tracks.points[:, 0]))
         estimate = None
@@ -155,7 +158,7 @@ class MonoMap:
             points_prev = tracks.points[known] @ T_prev_map[:3, :3].T + T_prev_map[:3, 3]
             estimate = self._estimate_step(features, temporal, points_prev, features.keypoints_px[known])
         if estimate is None or estimate.num_inliers < self.config.lost_inliers:
-            return self._lose(features, track_ids)
+            return self._lose(features, track_ids, self._lost_step(features, temporal))
         T_map_cur = self._T_map_cam @ estimate.T_prev_cam
         P_cur = invert_transform(T_map_cur)[:3, :]
         inliers = known[estimate.inliers]
@@ -288,11 +291,30 @@ class MonoMap:
         mismatched = candidates[~good & enough & np.isnan(tracks.points[candidates, 0])]
         tracks.first_x[mismatched], tracks.first_P[mismatched] = x_cur[mismatched], P_cur
 
-    def _initialize(self, features: Features, x_cur: np.ndarray, track_ids: np.ndarray) -> MonoStep:
+    def _lost_step(self, features: Features, temporal: Matches) -> np.ndarray:
+        """The step of a frame that no map places (after a loss; identity before the first initialisation): the
+        last two frames' two-view motion at any parallax, at the last tracked step's length, or without one
+        the last tracked step (constant velocity). Its rotation holds where the parallax is too short to fix
+        its translation's direction: urban seed 51, a turn starting, constant velocity 1.3–1.9° off per
+        frame, the pair's motion 0.1–0.4°."""
+        if not self._ever_initialized:
+            return np.eye(4)
+        assert self._previous is not None
+        previous = self._previous[0]
+        found = initialize_two_view(previous.keypoints_px[temporal.index_a], features.keypoints_px[temporal.index_b],
+                                    self.camera, self.config, min_parallax_deg=0.0)
+        if found is None:
+            return self._last_step
+        step = found.T_ref_cur.copy()
+        step[:3, 3] *= np.linalg.norm(self._last_step[:3, 3])
+        return step
+
+    def _initialize(self, features: Features, x_cur: np.ndarray, track_ids: np.ndarray,
+                    lost_step: np.ndarray) -> MonoStep:
         """Before the first or after a lost frame: try the two-view initialisation against the keyframe."""
-        guessing = self._ever_initialized  # after a loss the pose goes on by constant velocity
+        guessing = self._ever_initialized  # after a loss the pose goes on by the lost frames' steps
         state = TrackingState.LOST if guessing else TrackingState.INITIALIZING
-        T_guess = self._T_map_cam @ (self._last_step if guessing else np.eye(4))
+        T_guess = self._T_map_cam @ lost_step
         no_inliers = np.zeros(0, np.int64)
         nothing = _Tracks.empty(len(features))
         if self._keyframe is None:
@@ -303,7 +325,12 @@ class MonoMap:
         matches = match_features(keyframe.features, features, config.max_l2_distance, config.max_hamming_distance,
                                  config.ratio_test)
         found = initialize_two_view(keyframe.features.keypoints_px[matches.index_a],
-                                    features.keypoints_px[matches.index_b], self.camera, config)
+                                    features.keypoints_px[matches.index_b], self.camera, config,
+                                    inlier_support=guessing)
+        if found is not None and guessing:
+            turn = _rotation_deg(invert_transform(keyframe.T_map_cam) @ T_guess, found.T_ref_cur)
+            if turn > _REINIT_ROTATION_DEG_PER_FRAME * (self._frames - keyframe.frame):
+                found = None  # the lost frames' own steps turn otherwise: RANSAC settled on a wrong motion
         if found is None:
             if len(matches) < 2 * config.mono_init_min_points:  # the view moved on: start from this frame
                 self._keyframe = _Keyframe(features, T_guess, self._frames)
@@ -333,11 +360,15 @@ class MonoMap:
         self._last_step = _fraction(T_ref_cur, 1.0 / (self._frames - keyframe.frame))
         return step
 
-    def _lose(self, features: Features, track_ids: np.ndarray) -> MonoStep:
-        """Tracking failed: the map is dropped and this frame is the keyframe of the re-initialisation."""
+    def _lose(self, features: Features, track_ids: np.ndarray, lost_step: np.ndarray) -> MonoStep:
+        """Tracking failed: the map is dropped, and the last tracked frame, whose pose was estimated rather than
+        guessed, is the keyframe of the re-initialisation (a guessed keyframe passes its guess's error on to
+        every pose after the scale restart: urban seed 51, a constant-velocity guess 1.3° off at the turn's
+        start)."""
+        assert self._previous is not None
         self._initialized = False
-        T_guess = self._T_map_cam @ self._last_step
-        self._keyframe = _Keyframe(features, T_guess, self._frames)
+        T_guess = self._T_map_cam @ lost_step
+        self._keyframe = _Keyframe(self._previous[0], self._T_map_cam, self._frames - 1)
         self._unseen = None
         return self._advance(TrackingState.LOST, T_guess, np.zeros(0, np.int64), _Tracks.empty(len(features)),
                              features, track_ids, False)
@@ -360,3 +391,8 @@ def _fraction(T: np.ndarray, fraction: float) -> np.ndarray:
     out[:3, :3] = cv2.Rodrigues(cv2.Rodrigues(T[:3, :3])[0] * fraction)[0]
     out[:3, 3] = T[:3, 3] * fraction
     return out
+
+
+def _rotation_deg(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """The angle between the rotations of two motions, in degrees."""
+    return float(np.degrees(np.linalg.norm(cv2.Rodrigues(T_a[:3, :3].T @ T_b[:3, :3])[0])))

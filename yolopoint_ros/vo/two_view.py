@@ -77,10 +77,15 @@ def check_points(points: np.ndarray, P_a: np.ndarray, P_b: np.ndarray, x_a: np.n
 
 
 def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera,
-                        config: VOConfig) -> TwoViewInit | None:
+                        config: VOConfig, min_parallax_deg: float | None = None,
+                        inlier_support: bool = False) -> TwoViewInit | None:
     """The motion between a reference frame and the current one from their matches, or None when the two
     views do not fix it: too few matches, too little parallax (a standstill, a pure rotation), or two motions
-    that explain the matches about equally well (a plane seen from too close a viewpoint)."""
+    that explain the matches about equally well (a plane seen from too close a viewpoint).
+
+    min_parallax_deg: the parallax test's bound (default config.mono_min_parallax_deg; 0: no test).
+    inlier_support: count only the model's RANSAC inliers as good points, as ORB-SLAM's CheckRT does; for a
+    motion that nothing else checks (an initialisation; the map checks the two-view step of each frame)."""
     min_points = config.mono_init_min_points
     if len(keypoints_ref_px) < max(min_points, 8):
         return None
@@ -89,8 +94,8 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
     sigma = config.essential_threshold_px
     try:
         H, h_mask = cv2.findHomography(ref, cur, cv2.RANSAC, np.sqrt(_CHI2_POINT) * sigma)
-        E, _ = cv2.findEssentialMat(ref, cur, camera.K, _ESSENTIAL_METHODS[config.essential_method],
-                                    config.essential_confidence, sigma)
+        E, e_mask = cv2.findEssentialMat(ref, cur, camera.K, _ESSENTIAL_METHODS[config.essential_method],
+                                         config.essential_confidence, sigma)
     except cv2.error:
         return None
     if H is None or E is None or E.shape != (3, 3):
@@ -108,9 +113,11 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
     if model == "homography":
         _, rotations, translations, _ = cv2.decomposeHomographyMat(H, camera.K)
         motions = list(zip(rotations, translations, strict=True))
+        inliers = h_inliers
     else:
         R_a, R_b, t = cv2.decomposeEssentialMat(E)
         motions = [(R, s * t) for R in (R_a, R_b) for s in (1.0, -1.0)]
+        inliers = e_mask.reshape(-1) > 0
     x_ref, x_cur = normalized(ref, camera), normalized(cur, camera)
     P_ref = np.hstack([np.eye(3), np.zeros((3, 1))])
     hypotheses = [np.hstack([R, t.reshape(3, 1) / np.linalg.norm(t)]) for R, t in motions
@@ -123,7 +130,13 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
     x_ref_all, x_cur_all = np.tile(x_ref, (len(hypotheses), 1)), np.tile(x_cur, (len(hypotheses), 1))
     good_all, parallax_all = check_points(triangulate(P_ref, P_all, x_ref_all, x_cur_all), P_ref, P_all, x_ref_all,
                                           x_cur_all, 2.0 * sigma, camera.fx)
-    good_all, parallax_all = good_all.reshape(-1, count), parallax_all.reshape(-1, count)
+    # With inlier_support a match that the model rejects is no support for a motion (urban seed 51, a
+    # re-initialisation: 53 of 98 matches triangulated within 2 px for a motion 5° off, its essential matrix
+    # having 40 inliers, 23 of them true correspondences).
+    if not inlier_support:
+        inliers = np.ones(count, bool)
+    good_all = good_all.reshape(-1, count) & inliers
+    parallax_all = parallax_all.reshape(-1, count)
     num_good = good_all.sum(axis=1)
     best, *others = np.argsort(-num_good, kind="stable")
     P_cur, good, parallax = hypotheses[best], good_all[best], parallax_all[best]
@@ -135,11 +148,12 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
         P_cur = refine_essential_motion(P_cur, x_ref, x_cur, sigma / camera.fx)
         points = triangulate(P_ref, P_cur, x_ref, x_cur)
         good, parallax = check_points(points, P_ref, P_cur, x_ref, x_cur, 2.0 * sigma, camera.fx)
+        good &= inliers
         if good.sum() < min_points:
             return None
     # ORB-SLAM's test: the min_points-th largest parallax of the good points is large enough.
     parallax_deg = float(np.sort(parallax[good])[::-1][min_points - 1])
-    if parallax_deg < config.mono_min_parallax_deg:
+    if parallax_deg < (config.mono_min_parallax_deg if min_parallax_deg is None else min_parallax_deg):
         return None
     T_cur_ref = np.eye(4)
     T_cur_ref[:3, :] = P_cur
