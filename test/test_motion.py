@@ -131,6 +131,26 @@ def test_two_view_initialisation_refuses_a_pure_rotation_and_a_standstill():
         assert initialize_two_view(previous, current, CAMERA, VOConfig(mode="mono")) is None
 
 
+def test_two_view_motion_at_any_parallax_keeps_the_rotation_of_a_short_baseline():
+    # A turn starting at a crawl: too little parallax for an initialisation, but its rotation is what a frame
+    # that no map places (after a loss) takes instead of constant velocity.
+    rng = np.random.default_rng(4)
+    T_true = transform_from_rvec(np.array([0.0, np.deg2rad(1.5), 0.0]), np.array([0.0, 0.0, 0.3]))
+    points = visible_points(rng, 400, T_true)
+    previous = CAMERA.project(points) + rng.normal(0, 0.3, (len(points), 2))
+    current = CAMERA.project(transform_points(invert_transform(T_true), points)) + rng.normal(0, 0.3, (len(points), 2))
+    config = VOConfig(mode="mono")
+
+    assert initialize_two_view(previous, current, CAMERA, config) is None
+    found = initialize_two_view(previous, current, CAMERA, config, min_parallax_deg=0.0, inlier_support=True)
+
+    assert found is not None and found.parallax_deg < config.mono_min_parallax_deg
+    _, rotation_error = pose_errors(np.block([[found.T_ref_cur[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]),
+                                    np.block([[T_true[:3, :3], np.zeros((3, 1))], [0, 0, 0, 1]]))
+    # measured: 0.007 deg at a parallax of 0.39 deg (constant velocity from a straight drive: 1.5 deg)
+    assert rotation_error < 0.2
+
+
 def two_view_matches(rng: np.random.Generator, T_true: np.ndarray, count: int, noise_px: float
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Normalised matches previous -> current of `count` points seen over the motion T_prev_cam, with pixel noise."""
