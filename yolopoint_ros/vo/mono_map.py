@@ -361,14 +361,10 @@ class MonoMap:
         return step
 
     def _lose(self, features: Features, track_ids: np.ndarray, lost_step: np.ndarray) -> MonoStep:
-        """Tracking failed: the map is dropped, and the last tracked frame, whose pose was estimated rather than
-        guessed, is the keyframe of the re-initialisation (a guessed keyframe passes its guess's error on to
-        every pose after the scale restart: urban seed 51, a constant-velocity guess 1.3° off at the turn's
-        start)."""
-        assert self._previous is not None
+        """Tracking failed: the map is dropped and this frame is the keyframe of the re-initialisation."""
         self._initialized = False
         T_guess = self._T_map_cam @ lost_step
-        self._keyframe = _Keyframe(self._previous[0], self._T_map_cam, self._frames - 1)
+        self._keyframe = _Keyframe(features, T_guess, self._frames)
         self._unseen = None
         return self._advance(TrackingState.LOST, T_guess, np.zeros(0, np.int64), _Tracks.empty(len(features)),
                              features, track_ids, False)
