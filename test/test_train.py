@@ -10,6 +10,7 @@ import torch
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiWriter, ObjectLabel
+from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.postprocess import keypoint_heatmap
 from yolopoint_ros.features.yolopoint_config import PACKAGE_SETTINGS
 from yolopoint_ros.geometry import warp_points
@@ -176,10 +177,11 @@ def _log(path):
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def _shapes_trainer(out, steps):
+def _shapes_trainer(out, steps, checkpoint_every=4, warmup_steps=0):
     torch.manual_seed(0)
     dataset = _Pool(ShapesDataset(64, 96, seed=0, photometric=False), 2)
-    config = TrainConfig(out, steps=steps, batch=2, lr=1e-3, device="cpu", checkpoint_every=4, log_every=1000)
+    config = TrainConfig(out, steps=steps, batch=2, lr=1e-3, device="cpu", checkpoint_every=checkpoint_every,
+                         log_every=1000, warmup_steps=warmup_steps)
     return Trainer(build_model("n", 7), list(KITTI_CLASSES), ShapesTask(), ShapesTask.loss_names, dataset, config)
 
 
@@ -218,6 +220,45 @@ def test_shapes_command_writes_a_loadable_checkpoint_and_resume_continues(tmp_pa
     assert payload["global_step"] == 5 and "optimizer_state_dict" in payload
     load_checkpoint(out / "last.pth.tar")
     assert main(["shapes", str(tmp_path / "none"), "--steps", "2", "--resume", *TINY]) == 2
+
+
+def test_the_warm_up_raises_the_learning_rate_linearly_and_a_resume_goes_on_with_it(tmp_path):
+    first = _shapes_trainer(tmp_path / "one", 1, warmup_steps=4)
+    before = {k: v.clone() for k, v in first.model.named_parameters()}
+    first.run()
+    # Adam's first step moves every parameter with a gradient by its learning rate: here lr/4, not lr.
+    moved = max((v - before[k]).abs().max().item() for k, v in first.model.named_parameters())
+    assert moved == pytest.approx(1e-3 / 4, rel=0.01)
+
+    trainer = _shapes_trainer(tmp_path / "run", 6, checkpoint_every=2, warmup_steps=4)
+    trainer.run()
+    rows = _log(tmp_path / "run")
+    # The first step (step 0 of the optimiser) at lr/4, the middle of the warm-up at lr/2, lr from its end on.
+    assert [row["lr"] for row in rows] == pytest.approx([0.25e-3, 0.5e-3, 0.75e-3, 1e-3, 1e-3, 1e-3])
+    payload = torch.load(tmp_path / "run" / "last.pth.tar", weights_only=True)
+    assert payload["warmup_steps"] == 4
+
+    again = _shapes_trainer(tmp_path / "run", 6, checkpoint_every=2, warmup_steps=4)
+    again.resume(tmp_path / "run" / "checkpoints" / "step_0000002.pth.tar")
+    again.run()
+    resumed = _log(tmp_path / "run")
+    assert [row["lr"] for row in resumed] == pytest.approx([row["lr"] for row in rows])
+    assert [row["det"] for row in resumed] == pytest.approx([row["det"] for row in rows], rel=1e-5)
+
+    with pytest.raises(ConfigError, match="resume with --warmup-steps 4"):
+        _shapes_trainer(tmp_path / "run", 6, warmup_steps=0).resume()
+
+
+def test_the_warm_up_is_a_command_line_option_that_resume_keeps(tmp_path, capsys):
+    out = tmp_path / "run"
+    common = ["shapes", str(out), "--batch", "2", "--warmup-steps", "2", *TINY]
+    assert main([*common, "--steps", "1"]) == 0
+    assert main([*common, "--steps", "3", "--resume"]) == 0
+    assert [row["lr"] for row in _log(out)] == pytest.approx([0.5e-3, 1e-3, 1e-3])
+    assert main(["shapes", str(out), "--steps", "4", "--batch", "2", "--resume", *TINY]) == 2
+    assert "trained with --warmup-steps 2" in capsys.readouterr().err
+    assert main(["shapes", str(tmp_path / "bad"), "--warmup-steps", "-1", *TINY]) == 2
+    assert "--warmup-steps -1: a number of steps" in capsys.readouterr().err
 
 
 def test_adaptation_with_only_the_identity_is_the_plain_heatmap():

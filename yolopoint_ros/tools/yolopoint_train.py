@@ -72,6 +72,9 @@ def _common(parser: argparse.ArgumentParser, lr_help: str) -> None:
                         help="images per optimisation step over all processes (the global batch; default 8)")
     parser.add_argument("--steps", type=int, default=1000, help="total optimisation steps (default 1000)")
     parser.add_argument("--lr", type=float, help=lr_help)
+    parser.add_argument("--warmup-steps", type=int, default=0, metavar="N",
+                        help="the learning rate rises linearly from --lr/N to --lr over the run's first N steps "
+                             "(recorded in the checkpoints; --resume goes on with it; default 0: none)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N (default auto)")
     parser.add_argument("--workers", type=int, default=0, help="data loader processes (default 0)")
@@ -171,8 +174,9 @@ def _train_config(args: argparse.Namespace, lr: float, freeze_steps: int = 0, re
                   ) -> TrainConfig:
     return TrainConfig(out_dir=args.out, steps=args.steps, batch=args.batch, lr=lr, seed=args.seed,
                        device=args.device, checkpoint_every=args.checkpoint_every, workers=args.workers,
-                       freeze_steps=freeze_steps, log_every=args.log_every, micro_batch=args.micro_batch,
-                       sync_bn=args.sync_bn, amp=args.amp, args={k: str(v) for k, v in vars(args).items()},
+                       freeze_steps=freeze_steps, warmup_steps=args.warmup_steps, log_every=args.log_every,
+                       micro_batch=args.micro_batch, sync_bn=args.sync_bn, amp=args.amp,
+                       args={k: str(v) for k, v in vars(args).items()},
                        record=record or {})
 
 

@@ -1,4 +1,5 @@
-"""The training loop: tasks (shapes, joint), Adam, freezing, checkpoints (official layout), CSV log, PNG curves, resume.
+"""The training loop: tasks (shapes, joint), Adam with a linear warm-up, freezing, checkpoints (official layout), CSV
+log, PNG curves, resume.
 
 A run lives in one folder: `last.pth.tar`, `best.pth.tar`, `checkpoints/step_NNNNNNN.pth.tar`, `log.csv` and
 `loss_curves.png`. Samples are drawn by global position, so `--resume` continues the same sample stream, and under
@@ -131,7 +132,8 @@ Task = Callable[[torch.nn.Module, dict[str, torch.Tensor], StepShare], dict[str,
 class TrainConfig:
     """One run. batch: images per optimisation step over all processes; micro_batch: images per forward pass of
     one process (None = batch / processes); freeze_steps: steps at the start during which only HEAD_MODULES
-    learn (0 = none); sync_bn: BatchNorm statistics over every process's micro-batch (CUDA only); amp: float16
+    learn (0 = none); warmup_steps: the run's first steps, over which the learning rate rises linearly to lr
+    (warmup_lr; 0 = none); sync_bn: BatchNorm statistics over every process's micro-batch (CUDA only); amp: float16
     autocast with a gradient scaler (CUDA only)."""
 
     out_dir: Path
@@ -143,12 +145,19 @@ class TrainConfig:
     checkpoint_every: int = 500
     workers: int = 0
     freeze_steps: int = 0
+    warmup_steps: int = 0
     log_every: int = 10
     micro_batch: int | None = None
     sync_bn: bool = False
     amp: bool = False
     args: dict = field(default_factory=dict)  # the command line, stored in every checkpoint
     record: dict = field(default_factory=dict)  # more entries of every checkpoint (e.g. "class_balance")
+
+
+def warmup_lr(lr: float, step: int, warmup_steps: int) -> float:
+    """The learning rate of the run's step `step` (1-based, as in log.csv): lr·step/warmup_steps during the warm-up,
+    then lr. A fine-tune's fresh Adam takes its first, largest steps at a small rate (YOLOv5 warms up likewise)."""
+    return lr * min(1.0, step / warmup_steps) if warmup_steps > 0 else lr
 
 
 class StepSampler(torch.utils.data.Sampler):
@@ -182,6 +191,8 @@ class Trainer:
                  dataset: torch.utils.data.Dataset, config: TrainConfig, processes: Processes = SINGLE_PROCESS):
         if config.steps < 1 or config.batch < 1 or config.checkpoint_every < 1:
             raise ConfigError("--steps, --batch and --checkpoint-every must be positive integers")
+        if config.warmup_steps < 0:
+            raise ConfigError(f"--warmup-steps {config.warmup_steps}: a number of steps, 0 or more (0: no warm-up)")
         self.processes = processes
         self.accumulation = self._accumulation(config, processes)
         self.device = process_device(config.device, processes)
@@ -228,7 +239,8 @@ class Trainer:
 
         Rank 0 reads the file and hands it to the others, so the run folder need not be shared between machines.
         The learning rate is this trainer's config.lr, not the checkpoint's: resuming with a lower --lr is how a run
-        steps its learning rate down.
+        steps its learning rate down. The warm-up belongs to the run: the checkpoint's warmup_steps must be this
+        trainer's, and the schedule goes on from the checkpoint's step.
         """
         path = Path(path) if path is not None else self.out / "last.pth.tar"
         payload: object = None
@@ -244,8 +256,6 @@ class Trainer:
         try:
             network_of(self.model).load_state_dict(payload["model_state_dict"])
             self.optimizer.load_state_dict(payload["optimizer_state_dict"])
-            for group in self.optimizer.param_groups:
-                group["lr"] = self.config.lr
             self.step = int(payload["global_step"])
             self._restore_rng(payload)
             if "grad_scaler_state" in payload:
@@ -254,6 +264,10 @@ class Trainer:
             raise CheckpointError(
                 f"{path}: cannot resume from it ({exc!r}); it must be a checkpoint written by a run of the same "
                 "sub-command, variant and class list (to start from official weights use --init)") from exc
+        warmup = int(payload.get("warmup_steps", 0))
+        if warmup != self.config.warmup_steps:
+            raise ConfigError(f"--warmup-steps {self.config.warmup_steps}: {path} was trained with --warmup-steps "
+                              f"{warmup} (the run's first steps); resume with --warmup-steps {warmup}")
         self.elapsed_s = float(payload.get("elapsed_s", 0.0))
         self.best_loss = float(payload.get("best_loss", float("inf")))
         self.history = [row for row in self._read_log() if row["step"] <= self.step] if self.processes.is_main else []
@@ -339,6 +353,8 @@ class Trainer:
         """One optimisation step over this process's micro-batches; the losses summed over every process."""
         self.model.train()
         self._set_frozen(frozen)
+        for group in self.optimizer.param_groups:
+            group["lr"] = warmup_lr(self.config.lr, self.step + 1, self.config.warmup_steps)
         batches = [{k: v.to(self.device, non_blocking=True) for k, v in batch.items()} for batch in batches]
         share = self._share(batches)
         self.optimizer.zero_grad(set_to_none=True)
@@ -378,7 +394,7 @@ class Trainer:
         state = {"epoch": self._epoch(), "global_step": self.step, "optimizer_state_dict": self.optimizer.state_dict(),
                  "fitness": -mean_loss, "best_loss": self.best_loss, "elapsed_s": self.elapsed_s,
                  "torch_rng_state": torch.get_rng_state(), "rank_rng_states": rank_states,
-                 "train_args": dict(self.config.args),
+                 "train_args": dict(self.config.args), "warmup_steps": self.config.warmup_steps,
                  "inference": PACKAGE_SETTINGS,  # what this package's networks are measured with (README, Weights)
                  **self.config.record}
         if self.config.amp:
