@@ -12,7 +12,7 @@ import numpy as np
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.features.base import Features
-from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.geometry import invert_transform, rotation_vector
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.matching import Matches, match_features, mutual_nearest_pairs, pair_distances
 from yolopoint_ros.vo.motion import MotionEstimate, estimate_pnp
@@ -391,4 +391,4 @@ def _fraction(T: np.ndarray, fraction: float) -> np.ndarray:
 
 def _rotation_deg(T_a: np.ndarray, T_b: np.ndarray) -> float:
     """The angle between the rotations of two motions, in degrees."""
-    return float(np.degrees(np.linalg.norm(cv2.Rodrigues(T_a[:3, :3].T @ T_b[:3, :3])[0])))
+    return float(np.degrees(np.linalg.norm(rotation_vector(T_a[:3, :3].T @ T_b[:3, :3]))))
