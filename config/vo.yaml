@@ -90,6 +90,8 @@ yolopoint_vo:
     mono_init_min_points: 50
     # mono: PnP and triangulation reprojection threshold
     mono_reprojection_px: 2.0
+    # mono: refine PnP's pose jointly with its map points where the frame pair's motion was ambiguous
+    mono_local_refinement: true
     # step used when LOST: constant_velocity or identity
     lost_motion: "constant_velocity"
     # step translation sigma at reference_inliers inliers

@@ -8,6 +8,7 @@ import pytest
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.geometry import invert_transform
 from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.local_refinement import refine_pose_and_points
 from yolopoint_ros.vo.motion import (
     estimate_pnp,
     lost_step_covariance,
@@ -221,3 +222,66 @@ def test_lost_step_sigma_is_the_guessed_steps_own_size_on_top_of_a_one_inlier_st
     assert np.all(np.isfinite(lost)) and lost[0] < 2.0
     scaled = np.diag(lost_step_covariance(guess, VOConfig(lost_covariance_scale=4.0)))
     np.testing.assert_allclose(scaled, 4.0 * lost)
+
+
+def three_views(rng: np.random.Generator, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """cam_from_map (3×4) of a track's first view (the map frame), of the previous camera one step on and of the
+    current one two steps on, with `count` map points that they see."""
+    T_map_prev = known_step()
+    T_map_cur = T_map_prev @ known_step()
+    points = visible_points(rng, count, T_map_cur)
+    return invert_transform(T_map_prev)[:3], invert_transform(T_map_cur)[:3], points
+
+
+def projections(P: np.ndarray, points: np.ndarray) -> np.ndarray:
+    in_cam = transform_points(P, points)
+    return in_cam[:, :2] / in_cam[:, 2:]
+
+
+def perturbed_pose(P: np.ndarray, rotation_deg: tuple[float, float, float], translation_m: tuple[float, float, float]
+                   ) -> np.ndarray:
+    T = np.vstack([P, [0, 0, 0, 1]])
+    return (transform_from_rvec(np.deg2rad(rotation_deg), np.array(translation_m)) @ T)[:3]
+
+
+def test_local_refinement_recovers_the_pose_and_the_points_from_perturbed_ones():
+    rng = np.random.default_rng(6)
+    P_prev, P_cur, points = three_views(rng, 150)
+    P_first = np.hstack([np.eye(3), np.zeros((3, 1))])
+    views = [(P_first, projections(P_first, points)), (P_prev, projections(P_prev, points))]
+    start_pose = perturbed_pose(P_cur, (0.3, -0.4, 0.2), (0.05, -0.03, 0.08))
+    start_points = points * rng.uniform(0.9, 1.1, (len(points), 1))  # depths 10 % off
+    P_refined, points_refined = refine_pose_and_points(start_pose, start_points, projections(P_cur, points), views,
+                                                       2.0 / CAMERA.fx, iterations=8)
+    # measured: 1e-15 and 1e-12 after 8 iterations (the past views fix the gauge and the scale)
+    np.testing.assert_allclose(P_refined, P_cur, atol=1e-9)
+    np.testing.assert_allclose(points_refined, points, atol=1e-6)
+
+
+def test_local_refinement_lowers_the_robust_cost_and_the_pose_error_despite_outliers():
+    rng = np.random.default_rng(7)
+    P_prev, P_cur, points = three_views(rng, 200)
+    P_first = np.hstack([np.eye(3), np.zeros((3, 1))])
+    noise = 0.5 / CAMERA.fx
+
+    def observed(P: np.ndarray) -> np.ndarray:
+        return projections(P, points) + rng.normal(0, noise, (len(points), 2))
+
+    views = [(P_first, observed(P_first)), (P_prev, observed(P_prev))]
+    x_cur = observed(P_cur)
+    x_cur[:20] += rng.uniform(-30, 30, (20, 2)) / CAMERA.fx  # 10 % mismatched in the current frame
+    sigma = 2.0 / CAMERA.fx
+    start_pose = perturbed_pose(P_cur, (0.2, 0.3, -0.1), (0.04, 0.02, -0.05))
+    start_points = points * rng.uniform(0.95, 1.05, (len(points), 1))
+
+    def cost(P: np.ndarray, X: np.ndarray) -> float:
+        errors = [projections(P, X) - x_cur] + [projections(P_view, X) - x for P_view, x in views]
+        return float(sum(np.sum(np.log1p(np.sum(e**2, axis=1) / sigma**2)) for e in errors))
+
+    P_refined, points_refined = refine_pose_and_points(start_pose, start_points, x_cur, views, sigma)
+    T_true, T_start, T_refined = (invert_transform(np.vstack([P, [0, 0, 0, 1]]))
+                                  for P in (P_cur, start_pose, P_refined))
+    # measured: cost 540 -> 125, rotation 0.37 -> 0.009 deg, position 6.7 -> 0.46 cm
+    assert cost(P_refined, points_refined) < 0.3 * cost(start_pose, start_points)
+    assert pose_errors(T_refined, T_true)[1] < 0.05 < pose_errors(T_start, T_true)[1]
+    assert pose_errors(T_refined, T_true)[0] < 0.02 < pose_errors(T_start, T_true)[0]

@@ -134,6 +134,8 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("mono_min_parallax_deg", "mono: parallax an initialisation and a new map point need", 0.0, 45.0),
     _vo("mono_init_min_points", "mono: points an initialisation must triangulate", 20, 10000),
     _vo("mono_reprojection_px", "mono: PnP and triangulation reprojection threshold", 0.0, 50.0),
+    _vo("mono_local_refinement", "mono: refine PnP's pose jointly with its map points where the frame pair's "
+        "motion was ambiguous"),
     _vo("lost_motion", "step used when LOST: constant_velocity or identity",
         choices=("constant_velocity", "identity")),
     _vo("sigma_translation_m", "step translation sigma at reference_inliers inliers", 0.0, 1.0e3),

@@ -79,6 +79,10 @@ class VOConfig:
     # Mono: reprojection threshold of the PnP against map points and of new points in both views, px (0, 50]
     # (looser than stereo's: a mono point's depth comes from a short baseline).
     mono_reprojection_px: float = 2.0
+    # Mono: where the frame pair's two-view motion was ambiguous (rejected by the map) and PnP was kept, refine the
+    # PnP pose jointly with its map points on their reprojection errors (a Cauchy scale of mono_reprojection_px)
+    # here, in the previous frame and in their tracks' first views.
+    mono_local_refinement: bool = True
     # On LOST: 'constant_velocity' repeats the last good step, 'identity' stands still.
     lost_motion: str = "constant_velocity"
     # Step covariance at reference_inliers inliers: sigma of translation (m, > 0) and rotation (deg, > 0);

@@ -1,6 +1,7 @@
 """Mono VO with one scale: a two-view initialisation, then each step by PnP against the tracked keypoints'
-triangulated points or by the last two frames' two-view motion scaled to them, new points from tracks with enough
-parallax; re-initialisation (a scale restart) after a loss."""
+triangulated points (refined jointly with them where the frame pair's motion was ambiguous) or by the last two
+frames' two-view motion scaled to them, new points from tracks with enough parallax; re-initialisation (a scale
+restart) after a loss."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.features.base import Features
 from yolopoint_ros.geometry import invert_transform, rotation_vector
 from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.local_refinement import refine_pose_and_points
 from yolopoint_ros.vo.matching import Matches, match_features, mutual_nearest_pairs, pair_distances
 from yolopoint_ros.vo.motion import MotionEstimate, estimate_pnp
 from yolopoint_ros.vo.stereo import expand_runs
@@ -152,16 +154,19 @@ class MonoMap:
             return self._initialize(features, x_cur, track_ids, self._lost_step(features, temporal))
         unseen = self._unseen_points(temporal)
         known = np.flatnonzero(np.isfinite(tracks.points[:, 0]))
-        estimate = None
+        estimate, ambiguous_pair = None, False
         if len(known) >= self.config.lost_inliers:
             T_prev_map = invert_transform(self._T_map_cam)
             points_prev = tracks.points[known] @ T_prev_map[:3, :3].T + T_prev_map[:3, 3]
-            estimate = self._estimate_step(features, temporal, points_prev, features.keypoints_px[known])
+            estimate, ambiguous_pair = self._estimate_step(features, temporal, points_prev,
+                                                           features.keypoints_px[known])
         if estimate is None or estimate.num_inliers < self.config.lost_inliers:
             return self._lose(features, track_ids, self._lost_step(features, temporal))
         T_map_cur = self._T_map_cam @ estimate.T_prev_cam
-        P_cur = invert_transform(T_map_cur)[:3, :]
         inliers = known[estimate.inliers]
+        if ambiguous_pair and self.config.mono_local_refinement:
+            T_map_cur = self._refined_pose(T_map_cur, tracks, inliers, x_cur, temporal)
+        P_cur = invert_transform(T_map_cur)[:3, :]
         outliers = np.setdiff1d(known, inliers)
         # A point that stops fitting is dropped; its track restarts from here (it may now follow another point).
         tracks.points[outliers] = np.nan
@@ -172,17 +177,36 @@ class MonoMap:
         return self._advance(state, T_map_cur, inliers, tracks, features, track_ids, False)
 
     def _estimate_step(self, features: Features, temporal: Matches, points_prev: np.ndarray,
-                       keypoints_px: np.ndarray) -> MotionEstimate | None:
+                       keypoints_px: np.ndarray) -> tuple[MotionEstimate | None, bool]:
         """The step from the previous frame: PnP against the map points (N×3 in the previous camera frame, seen
         at keypoints_px), or the two-view motion of the last two frames where their parallax fixes it and the map
-        agrees with it. On a fast forward motion the parallax of the frame pair fixes the motion better than
-        the map's short-baseline depths do; a motion that fits the matches but not the depths (an epipolar
-        ambiguity on a one-sided scene) reprojects few map points, and PnP is kept."""
+        agrees with it; and whether the frame pair had a motion that the map rejected (an ambiguous pair). On a
+        fast forward motion the parallax of the frame pair fixes the motion better than the map's short-baseline
+        depths do; a motion that fits the matches but not the depths (an epipolar ambiguity on a one-sided
+        scene) reprojects few map points, and PnP is kept."""
         pnp = estimate_pnp(points_prev, keypoints_px, self.camera, self.config)
         two_view = self._two_view_step(features, temporal, points_prev, keypoints_px)
         if two_view is not None and (pnp is None or two_view.num_inliers >= _TWO_VIEW_MAP_SUPPORT * pnp.num_inliers):
-            return two_view
-        return pnp
+            return two_view, False
+        return pnp, two_view is not None
+
+    def _refined_pose(self, T_map_cur: np.ndarray, tracks: _Tracks, inliers: np.ndarray, x_cur: np.ndarray,
+                      temporal: Matches) -> np.ndarray:
+        """T_map_cur refined jointly with the map points of its inliers (local_refinement) on their observations
+        here, in the previous frame and in their track's first view, the two past poses held. Only the pose is
+        kept: the points are triangulated again from their first view and this pose just after (keeping the
+        refined points, or refining every step, lost on the highway development seeds: docs/experiments.md)."""
+        assert self._previous is not None
+        previous = self._previous[0]
+        x_prev = np.full((len(x_cur), 2), np.nan)
+        x_prev[temporal.index_b] = normalized(previous.keypoints_px[temporal.index_a], self.camera)
+        views = [(tracks.first_P[inliers], tracks.first_x[inliers]),
+                 (invert_transform(self._T_map_cam)[:3, :], x_prev[inliers])]
+        P_cur, _ = refine_pose_and_points(invert_transform(T_map_cur)[:3, :], tracks.points[inliers], x_cur[inliers],
+                                          views, self.config.mono_reprojection_px / self.camera.fx)
+        T_cur_map = np.eye(4)
+        T_cur_map[:3, :] = P_cur
+        return invert_transform(T_cur_map)
 
     def _two_view_step(self, features: Features, temporal: Matches, points_prev: np.ndarray,
                        keypoints_px: np.ndarray) -> MotionEstimate | None:
