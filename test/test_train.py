@@ -16,11 +16,12 @@ from yolopoint_ros.features.yolopoint_config import PACKAGE_SETTINGS
 from yolopoint_ros.geometry import warp_points
 from yolopoint_ros.model import build_model, load_checkpoint
 from yolopoint_ros.tools.yolopoint_train import main
-from yolopoint_ros.train.datasets import Sample, collate, mosaic, read_yolo_labels
+from yolopoint_ros.train.datasets import FolderSource, PairDataset, Sample, collate, mosaic, read_yolo_labels
 from yolopoint_ros.train.export import ExportConfig, adapted_heatmap
 from yolopoint_ros.train.homographies import sample_homography, valid_mask, warp_image
+from yolopoint_ros.train.losses import object_loss
 from yolopoint_ros.train.shapes import PRIMITIVES, ShapesDataset, render_shapes
-from yolopoint_ros.train.trainer import ShapesTask, TrainConfig, Trainer
+from yolopoint_ros.train.trainer import JointTask, ShapesTask, TrainConfig, Trainer
 
 TINY = ["--img-size", "64x96", "--device", "cpu", "--log-every", "1000"]
 
@@ -346,3 +347,51 @@ def test_joint_trains_on_folders_with_boxes_then_fine_tunes_on_kitti_with_a_new_
                not torch.equal(v, before[k])}
     assert not changed
     assert _log(kitti_run)[-1]["lr"] == pytest.approx(1e-4)  # fine-tuning default with --init
+
+
+def test_an_explicit_learning_rate_of_zero_is_kept_and_a_bad_one_is_refused(tmp_path, capsys):
+    out = tmp_path / "frozen"
+    assert main(["shapes", str(out), "--steps", "1", "--batch", "2", "--lr", "0", *TINY]) == 0
+    assert [row["lr"] for row in _log(out)] == [0.0]  # not the 1e-3 default
+    torch.manual_seed(0)  # main seeds the initial weights with --seed 0: lr 0 leaves them as they were built
+    built = build_model("n", len(KITTI_CLASSES)).state_dict()
+    trained = load_checkpoint(out / "last.pth.tar")[0].state_dict()
+    assert all(torch.equal(trained[k], v) for k, v in built.items() if not k.endswith(("running_mean", "running_var",
+                                                                                       "num_batches_tracked")))
+    for lr in ("-1e-3", "nan", "inf"):
+        assert main(["shapes", str(tmp_path / f"lr{lr}"), "--steps", "1", f"--lr={lr}", *TINY]) == 2
+        assert f"--lr {float(lr)}: a finite learning rate, 0 or more" in capsys.readouterr().err
+        assert not (tmp_path / f"lr{lr}").exists()
+    assert main(["shapes", str(tmp_path / "micro"), "--steps", "1", "--batch", "2", "--micro-batch", "0", *TINY]) == 2
+    assert "--micro-batch 0 must divide the 2 images" in capsys.readouterr().err
+
+
+def test_the_class_weights_are_built_once_and_weigh_the_loss_as_the_weights_themselves(tmp_path):
+    corners = _write_shapes_folder(tmp_path / "images", 2)
+    (tmp_path / "points").mkdir()
+    (tmp_path / "labels").mkdir()
+    for stem, points in corners.items():
+        np.savez(tmp_path / "points" / f"{stem}.npz", points=points)
+        (tmp_path / "labels" / f"{stem}.txt").write_text("1 0.5 0.5 0.4 0.5\n0 0.2 0.3 0.1 0.2\n")
+    dataset = PairDataset(FolderSource(tmp_path / "images", tmp_path / "points", tmp_path / "labels", 2), (64, 96),
+                          mosaic_prob=0.0)
+    batch = collate([dataset[0], dataset[1]])
+    torch.manual_seed(0)
+    model = build_model("n", 2)  # train mode: the raw Detect maps the loss takes
+    weights = (0.6, 1.8)
+    task = JointTask(class_weights=weights)
+    with torch.no_grad():
+        torch.manual_seed(1)  # the descriptor loss samples its pairs
+        first = task(model, batch)
+        tensor = task.class_weight_tensor
+        torch.manual_seed(1)
+        second = task(model, batch)
+        unweighted = JointTask()(model, batch)
+        objects = [m[:2] for m in model(torch.cat((batch["image"], batch["warped"])))["objects"]]
+        detect = model.model.Detect
+        _, expected = object_loss(objects, batch["targets"], detect.anchors, detect.stride, (64, 96),
+                                  class_weights=torch.tensor(weights))
+    assert task.class_weight_tensor is tensor  # not rebuilt by the second step
+    assert first["cls"].item() == second["cls"].item() == expected["cls"].item()  # to the last digit
+    assert first["total"].item() == second["total"].item()
+    assert first["cls"].item() != unweighted["cls"].item()  # the weights do weigh the loss

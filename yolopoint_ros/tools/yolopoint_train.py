@@ -180,6 +180,11 @@ def _train_config(args: argparse.Namespace, lr: float, freeze_steps: int = 0, re
                        record=record or {})
 
 
+def _lr(args: argparse.Namespace, default: float) -> float:
+    """--lr, or the command's default when it is left out (an explicit 0 stays 0)."""
+    return default if args.lr is None else args.lr
+
+
 def class_balance(source: LabelledImages | KittiSource, names: list[str], power: float) -> dict:
     """The checkpoint's record of --class-balance: the power, boxes per class and the weights they give."""
     if not 0.0 <= power <= 1.0:
@@ -197,7 +202,7 @@ def run_shapes(args: argparse.Namespace, processes: Processes) -> Trainer:
     dataset = ShapesDataset(*args.img_size, seed=args.seed)
     task = ShapesTask()
     return Trainer(build_model(args.variant, len(names)), names, task, task.loss_names, dataset,
-                   _train_config(args, args.lr or 1e-3), processes)
+                   _train_config(args, _lr(args, 1e-3)), processes)
 
 
 def joint_source(args: argparse.Namespace) -> tuple[LabelledImages | KittiSource, list[str]]:
@@ -231,7 +236,7 @@ def run_joint(args: argparse.Namespace, processes: Processes) -> Trainer:
                                                                    negative_margin=args.negative_margin),
                      tuple(balance["weights"].values()) if balance else None)
     steps_per_epoch = math.ceil(len(source) / args.batch)
-    lr = args.lr or (1e-4 if args.init else 1e-3)
+    lr = _lr(args, 1e-4 if args.init else 1e-3)
     return Trainer(model, names, task, task.loss_names, dataset,
                    _train_config(args, lr, args.freeze_backbone * steps_per_epoch,
                                  {"class_balance": balance} if balance else None), processes)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -100,6 +101,11 @@ class JointTask:
     loss_names: tuple[str, ...] = field(default=("det", "det_warp", "desc_corr", "desc_ncorr", "box", "obj", "cls"),
                                         init=False)
     valid_masks: tuple[str, ...] = field(default=("valid_mask", "warped_valid_mask"), init=False)
+    class_weight_tensor: torch.Tensor | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.class_weights is not None:  # built once, moved to the model's device at the first step
+            self.class_weight_tensor = torch.tensor(self.class_weights)
 
     def __call__(self, model: torch.nn.Module, batch: dict[str, torch.Tensor],
                  share: StepShare = WHOLE_BATCH) -> dict[str, torch.Tensor]:
@@ -113,9 +119,10 @@ class JointTask:
         corr, ncorr = descriptor_loss(desc, desc_warped, batch["correspondence"], batch["correspondence_valid"],
                                       self.descriptor)
         detect = network_of(model).model.Detect
-        weights = None if self.class_weights is None else torch.tensor(self.class_weights)
+        if self.class_weight_tensor is not None:
+            self.class_weight_tensor = self.class_weight_tensor.to(images.device)
         obj, parts = object_loss([m[:len(images)] for m in out["objects"]], batch["targets"], detect.anchors,
-                                 detect.stride, tuple(images.shape[2:]), class_weights=weights)
+                                 detect.stride, tuple(images.shape[2:]), class_weights=self.class_weight_tensor)
         corr, ncorr, obj = (v / share.micro_batches for v in (corr, ncorr, obj))
         parts = {k: v / share.micro_batches for k, v in parts.items()}
         total = det + det_warp + self.desc_weight * (corr + ncorr) + self.obj_weight * obj
@@ -193,6 +200,8 @@ class Trainer:
             raise ConfigError("--steps, --batch and --checkpoint-every must be positive integers")
         if config.warmup_steps < 0:
             raise ConfigError(f"--warmup-steps {config.warmup_steps}: a number of steps, 0 or more (0: no warm-up)")
+        if not math.isfinite(config.lr) or config.lr < 0:
+            raise ConfigError(f"--lr {config.lr}: a finite learning rate, 0 or more (e.g. 1e-4)")
         self.processes = processes
         self.accumulation = self._accumulation(config, processes)
         self.device = process_device(config.device, processes)
@@ -226,7 +235,7 @@ class Trainer:
         if config.batch % ranks:
             raise ConfigError(f"--batch {config.batch} is the global batch: it must be a multiple of the "
                               f"{ranks} processes")
-        micro = config.micro_batch or config.batch // ranks
+        micro = config.batch // ranks if config.micro_batch is None else config.micro_batch
         if micro < 1 or (config.batch // ranks) % micro:
             raise ConfigError(f"--micro-batch {micro} must divide the {config.batch // ranks} images of each of the "
                               f"{ranks} processes per step")
