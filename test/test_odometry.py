@@ -116,7 +116,7 @@ def test_reset_returns_to_the_origin(texture):
     np.testing.assert_array_equal(result.T_world_cam, np.eye(4))
 
 
-def test_gt_boxes_of_dynamic_classes_remove_keypoints_in_both_images(texture):
+def test_gt_boxes_of_dynamic_classes_remove_the_left_keypoints_inside_them(texture):
     car = [100.0, 60.0, 200.0, 160.0, 1.0, 1.0]  # class 1 = Car (KITTI_CLASSES)
     misc = [10.0, 10.0, 80.0, 80.0, 1.0, 4.0]  # class 4 = Misc, not dynamic
     boxes = np.array([car, misc], np.float32)

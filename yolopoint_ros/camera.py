@@ -13,6 +13,9 @@ from yolopoint_ros.errors import InputError
 # camera_info distortion models (ROS's names) that OpenCV undistorts: the polynomial ones and the fisheye one.
 POLYNOMIAL_MODELS = ("plumb_bob", "rational_polynomial")
 FISHEYE_MODEL = "equidistant"
+# Undistortion iterates to a fixed point; cv2.undistortPoints' default stops after 5 iterations, which leaves up to
+# 0.1-0.3 px at the corners of a wide-angle lens (k1 = -0.3), a disparity error of metres at 30 m. This converges.
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
 
 
 @dataclass(frozen=True)
@@ -45,7 +48,8 @@ class Distortion:
         points = np.ascontiguousarray(points_px, np.float64).reshape(-1, 1, 2)
         K, R, P = (np.array(m, float).reshape(3, 3) for m in (self.K, self.R, self.P))
         undistort = cv2.fisheye.undistortPoints if self.model == FISHEYE_MODEL else cv2.undistortPoints
-        return undistort(points, K, np.array(self.D, float), R=R, P=P).reshape(-1, 2).astype(np.float32)
+        return undistort(points, K, np.array(self.D, float), R=R, P=P,
+                         criteria=UNDISTORT_CRITERIA).reshape(-1, 2).astype(np.float32)
 
 
 @dataclass(frozen=True)
