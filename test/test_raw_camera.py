@@ -131,12 +131,10 @@ def test_a_raw_mono_camera_follows_known_steps_once_initialised(world):
     left, _, frontend = world
     camera = camera_from_info(left, rectified=False)
     vo = VisualOdometry(frontend, camera, VOConfig(mode="mono", scale_source="gt"))
-    states = []
     for k in range(FRAMES):
         length = 0.0 if k == 0 else float(np.linalg.norm(step(k)[:3, 3]))
         result = vo.process(Frame(0.1 * k, image(k, 0), index=k), gt_step_length_m=length)
-        states.append(result.state)
-        if result.state is TrackingState.OK:
+        if k > 0:  # measured: OK from the first step on, within 0.1 µm and 3e-7 deg
+            assert result.state is TrackingState.OK
             np.testing.assert_allclose(result.T_prev_cam[:3, 3], step(k)[:3, 3], atol=1e-3)
             assert angle_deg(result.T_prev_cam, step(k)) < 0.01
-    assert states.count(TrackingState.OK) >= FRAMES - 2
