@@ -285,6 +285,17 @@ def _write_shapes_folder(folder, count, seed=9):
     return corners
 
 
+def _write_labelled_folder(root, count, labels):
+    """root/images of shapes, root/points (their corners, as export writes them), root/labels (YOLO, the same
+    `labels` text for every image)."""
+    corners = _write_shapes_folder(root / "images", count)
+    (root / "points").mkdir()
+    (root / "labels").mkdir()
+    for stem, points in corners.items():
+        np.savez(root / "points" / f"{stem}.npz", points=points)
+        (root / "labels" / f"{stem}.txt").write_text(labels)
+
+
 def test_export_writes_pseudo_ground_truth_inside_each_image(tmp_path):
     torch.manual_seed(0)
     from yolopoint_ros.model import save_checkpoint
@@ -304,12 +315,7 @@ def test_export_writes_pseudo_ground_truth_inside_each_image(tmp_path):
 
 
 def test_joint_trains_on_folders_with_boxes_then_fine_tunes_on_kitti_with_a_new_detect(tmp_path, capsys):
-    corners = _write_shapes_folder(tmp_path / "images", 3)
-    (tmp_path / "points").mkdir()
-    (tmp_path / "labels").mkdir()
-    for stem, points in corners.items():
-        np.savez(tmp_path / "points" / f"{stem}.npz", points=points)
-        (tmp_path / "labels" / f"{stem}.txt").write_text("1 0.5 0.5 0.4 0.5\n0 0.2 0.3 0.1 0.2\n0 0.8 0.7 0.1 0.2\n")
+    _write_labelled_folder(tmp_path, 3, "1 0.5 0.5 0.4 0.5\n0 0.2 0.3 0.1 0.2\n0 0.8 0.7 0.1 0.2\n")
     folder_run = tmp_path / "folder_run"
     assert main(["joint", str(folder_run), "--images", str(tmp_path / "images"), "--points", str(tmp_path / "points"),
                  "--labels", str(tmp_path / "labels"), "--names", "box,ring", "--steps", "2", "--batch", "2",
@@ -367,12 +373,7 @@ def test_an_explicit_learning_rate_of_zero_is_kept_and_a_bad_one_is_refused(tmp_
 
 
 def test_the_class_weights_are_built_once_and_weigh_the_loss_as_the_weights_themselves(tmp_path):
-    corners = _write_shapes_folder(tmp_path / "images", 2)
-    (tmp_path / "points").mkdir()
-    (tmp_path / "labels").mkdir()
-    for stem, points in corners.items():
-        np.savez(tmp_path / "points" / f"{stem}.npz", points=points)
-        (tmp_path / "labels" / f"{stem}.txt").write_text("1 0.5 0.5 0.4 0.5\n0 0.2 0.3 0.1 0.2\n")
+    _write_labelled_folder(tmp_path, 2, "1 0.5 0.5 0.4 0.5\n0 0.2 0.3 0.1 0.2\n")
     dataset = PairDataset(FolderSource(tmp_path / "images", tmp_path / "points", tmp_path / "labels", 2), (64, 96),
                           mosaic_prob=0.0)
     batch = collate([dataset[0], dataset[1]])
