@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 from wall_world import (
     CAMERA,
-    DISPARITIES_PX,
     FX,
     HEIGHT,
     SHIFTS_PX,
@@ -116,7 +115,7 @@ def test_reset_returns_to_the_origin(texture):
     np.testing.assert_array_equal(result.T_world_cam, np.eye(4))
 
 
-def test_gt_boxes_of_dynamic_classes_remove_the_left_keypoints_inside_them(texture):
+def test_gt_boxes_of_dynamic_classes_remove_keypoints_in_both_images(texture):
     car = [100.0, 60.0, 200.0, 160.0, 1.0, 1.0]  # class 1 = Car (KITTI_CLASSES)
     misc = [10.0, 10.0, 80.0, 80.0, 1.0, 4.0]  # class 4 = Misc, not dynamic
     boxes = np.array([car, misc], np.float32)
@@ -135,28 +134,6 @@ def test_gt_boxes_of_dynamic_classes_remove_the_left_keypoints_inside_them(textu
     assert len(result.features) + len(result.dynamic_keypoints_px) == len(unfiltered.features)
     assert inside(result.features.keypoints_px, misc).sum() == inside(unfiltered.features.keypoints_px, misc).sum()
     assert len(unfiltered.dynamic_keypoints_px) == 0
-
-
-def test_gt_boxes_of_the_left_image_mask_the_right_one_through_the_stereo_pairing(texture):
-    # A "car" on the near wall: in the right image it sits 40 px (its disparity) left of its left-image box, so
-    # the box itself there covers the partners of the static keypoints just right of it.
-    car = [40.0, 40.0, 100.0, 200.0, 1.0, 1.0]
-    margin = 5.0
-    frame = wall_frame(texture, 0, np.array([car], np.float32))
-    filtered = make_vo(box_source="gt", box_margin_px=margin).process(frame)
-    unfiltered = make_vo(box_source="none").process(frame)
-    keypoints = unfiltered.features.keypoints_px
-    static = ~((keypoints[:, 0] >= car[0] - margin) & (keypoints[:, 0] <= car[2] + margin)
-               & (keypoints[:, 1] >= car[1] - margin) & (keypoints[:, 1] <= car[3] + margin))
-    np.testing.assert_array_equal(filtered.features.keypoints_px, keypoints[static])
-    # The static keypoints keep exactly the stereo points they have without the filter: the car's right-image
-    # keypoints paired with the car's left ones and went with them, and no static partner was masked.
-    np.testing.assert_array_equal(filtered.points_cam, unfiltered.points_cam[static])
-    beside = ((filtered.features.keypoints_px[:, 0] > car[2] + margin)
-              & (filtered.features.keypoints_px[:, 0] < car[2] + margin + DISPARITIES_PX[0])
-              & (filtered.features.keypoints_px[:, 1] > car[1]) & (filtered.features.keypoints_px[:, 1] < car[3]))
-    # measured: 69 of 101 triangulated, as without the filter (none when the left box masked the right image)
-    assert beside.sum() > 50 and np.isfinite(filtered.points_cam[beside, 2]).mean() > 0.5
 
 
 def test_stereo_mode_refuses_a_mono_camera_and_a_missing_right_image(texture):

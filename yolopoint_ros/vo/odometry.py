@@ -49,7 +49,7 @@ class _Filtered:
     dynamic: Features  # the left keypoints the filter removed
     boxes: np.ndarray
     dynamic_box_mask: np.ndarray
-    stereo_left: Features  # what the stereo matching sees: `left`, or `left` then `dynamic` (masked by pairing)
+    stereo_left: Features  # what the stereo matching sees: `left`, or `left` then `dynamic` (carry-over mode)
 
 
 class VisualOdometry:
@@ -174,22 +174,27 @@ class VisualOdometry:
                              "images differ in size; give a rectified pair")
 
     def _filter(self, detected: list[Features], frame: Frame) -> _Filtered:
-        """Drop keypoints inside boxes of dynamic classes, from the chosen box source.
+        """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images.
 
-        The right image of a stereo pair is filtered by its own boxes when the frontend detects them
-        (stereo_right_boxes). Without them it is masked through the stereo pairing: the stereo matching sees the
-        dynamic left keypoints too, so the right image's object keypoints pair with their own partners, then are
-        dropped with them. That is the case for the ground-truth labels, which are image_0's (KITTI's and
-        kitti_synth's): the right image's objects sit a disparity to the left of their left boxes. The frontend's
-        boxes without the right image's are also carried over: a left keypoint that matches one that was dynamic
-        in the previous frame stays dynamic (an object the detector misses for a frame stays masked).
+        A stereo pair without the right image's boxes (stereo_right_boxes false) is filtered by carrying over
+        instead: a left keypoint that matches one that was dynamic in the previous frame stays dynamic (an object
+        the detector misses for a frame stays masked), and the stereo matching sees the dynamic left keypoints
+        too, so the right image's object keypoints pair with their own partners, then are dropped with them.
         """
         source = self.config.box_source
         left_boxes = detected[0].boxes
+        right_boxes = detected[1].boxes if len(detected) > 1 else None
         class_names: tuple[str, ...] = tuple(self.frontend.class_names)
         if source == "gt":
+            # The labels are image_0's (KITTI's and kitti_synth's), and they mask the right image unmoved: there an
+            # object sits a disparity to the left of its box, so the box covers the part that overlaps it (all of
+            # one cut by the left border) and drops the static partners in the disparity-wide strip right of it.
+            # Masking the right image through the stereo pairing instead (as without the right image's boxes) keeps
+            # those partners but lets object keypoints without a left partner pair with occluded static ones: it
+            # measured worse on 7 of 11 t_rel lines, so it is not used (docs/experiments.md, "box_source gt").
             no_labels = frame.gt_boxes is None
             left_boxes = np.zeros((0, 6), np.float32) if no_labels else np.asarray(frame.gt_boxes, np.float32)
+            right_boxes = left_boxes
             class_names = KITTI_CLASSES
         box_is_dynamic = dynamic_box_mask(left_boxes, class_names, self.config.dynamic_classes)
         if source == "none":
@@ -199,19 +204,17 @@ class VisualOdometry:
         margin = self.config.box_margin_px
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right = None
-        pair_masked = len(detected) > 1 and (source == "gt" or not self.config.stereo_right_boxes)
-        if pair_masked:
-            if source == "model":
-                drop_left |= self._carried_over(detected[0], drop_left)
+        carry_over = len(detected) > 1 and source == "model" and not self.config.stereo_right_boxes
+        if carry_over:
+            drop_left |= self._carried_over(detected[0], drop_left)
             right = detected[1]
         elif len(detected) > 1:
-            right_boxes = detected[1].boxes
             right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
             drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
             right = detected[1].subset(~drop_right)
         left, dynamic = detected[0].subset(~drop_left), detected[0].subset(drop_left)
         stereo_left = detected[0].subset(np.concatenate([np.flatnonzero(~drop_left), np.flatnonzero(drop_left)])) \
-            if pair_masked else left
+            if carry_over else left
         return _Filtered(left, right, dynamic, left_boxes, box_is_dynamic, stereo_left)
 
     def _carried_over(self, left: Features, in_boxes: np.ndarray) -> np.ndarray:
