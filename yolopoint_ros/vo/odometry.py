@@ -186,8 +186,12 @@ class VisualOdometry:
         right_boxes = detected[1].boxes if len(detected) > 1 else None
         class_names: tuple[str, ...] = tuple(self.frontend.class_names)
         if source == "gt":
-            # Labels exist for image_0 only; a right keypoint on an object can only survive by mismatching
-            # a static left keypoint, which the epipolar constraint and mutual NN make rare.
+            # The labels are image_0's (KITTI's and kitti_synth's), and they mask the right image unmoved: there an
+            # object sits a disparity to the left of its box, so the box covers the part that overlaps it (all of
+            # one cut by the left border) and drops the static partners in the disparity-wide strip right of it.
+            # Masking the right image through the stereo pairing instead (as without the right image's boxes) keeps
+            # those partners but lets object keypoints without a left partner pair with occluded static ones: it
+            # measured worse on 7 of 11 t_rel lines, so it is not used (docs/experiments.md, "box_source gt").
             no_labels = frame.gt_boxes is None
             left_boxes = np.zeros((0, 6), np.float32) if no_labels else np.asarray(frame.gt_boxes, np.float32)
             right_boxes = left_boxes
