@@ -48,6 +48,13 @@ class Features:
         return Features(self.keypoints_px[keep], self.scores[keep], self.descriptors[keep], self.boxes,
                         self.binary)
 
+    def joined(self, other: Features) -> Features:
+        """These keypoints followed by `other`'s (of the same image, or of images with the same frontend); the
+        boxes are these'."""
+        return Features(np.concatenate([self.keypoints_px, other.keypoints_px]),
+                        np.concatenate([self.scores, other.scores]),
+                        np.concatenate([self.descriptors, other.descriptors]), self.boxes, self.binary)
+
     @staticmethod
     def empty(descriptor_dim: int, binary: bool = False) -> Features:
         dtype = np.uint8 if binary else np.float32

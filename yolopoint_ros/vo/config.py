@@ -28,6 +28,11 @@ class VOConfig:
     dynamic_classes: tuple[str, ...] = DEFAULT_DYNAMIC_CLASSES
     # Boxes grow by this many pixels on every side before filtering, [0, 200].
     box_margin_px: float = 5.0
+    # Stereo: test each dynamic box against the motion estimated from the keypoints outside the boxes (frames in
+    # state OK only). A box whose keypoints fit it (vo/box_motion.py: most of those with a temporal match and a
+    # stereo point within pnp_reprojection_px in both images, at least 6 of them) is static for the frame, a
+    # parked car: its keypoints rejoin the static set and the pose is estimated again with them. Ignored in mono.
+    box_motion_check: bool = False
     # Mutual-NN matching of float unit descriptors: largest accepted L2 distance, (0, 2] (SuperPoint 0.7).
     max_l2_distance: float = 0.7
     # Mutual-NN matching of packed binary descriptors: largest accepted Hamming distance in bits, [1, 512].

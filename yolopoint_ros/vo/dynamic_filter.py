@@ -24,10 +24,14 @@ def dynamic_box_mask(boxes: np.ndarray, class_names: Sequence[str], dynamic_clas
 
 def keypoints_in_boxes(keypoints_px: np.ndarray, boxes: np.ndarray, margin_px: float) -> np.ndarray:
     """Bool per keypoint (N×2 u, v): inside at least one box grown by margin_px on every side (edges count)."""
+    return keypoints_in_each_box(keypoints_px, boxes, margin_px).any(axis=1)
+
+
+def keypoints_in_each_box(keypoints_px: np.ndarray, boxes: np.ndarray, margin_px: float) -> np.ndarray:
+    """N×M bool: keypoint n (u, v) is inside box m grown by margin_px on every side (edges count)."""
     if len(boxes) == 0 or len(keypoints_px) == 0:
-        return np.zeros(len(keypoints_px), bool)
+        return np.zeros((len(keypoints_px), len(boxes)), bool)
     u = keypoints_px[:, 0:1]
     v = keypoints_px[:, 1:2]
     x_min, y_min, x_max, y_max = (boxes[None, :, i] for i in range(4))
-    inside = (u >= x_min - margin_px) & (u <= x_max + margin_px) & (v >= y_min - margin_px) & (v <= y_max + margin_px)
-    return inside.any(axis=1)
+    return (u >= x_min - margin_px) & (u <= x_max + margin_px) & (v >= y_min - margin_px) & (v <= y_max + margin_px)

@@ -32,10 +32,12 @@ def transform_from_rvec(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     return T
 
 
-def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera,
-                 config: VOConfig) -> MotionEstimate | None:
+def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera, config: VOConfig,
+                 initial_T_prev_cam: np.ndarray | None = None) -> MotionEstimate | None:
     """Metric step from 3D points of the previous frame (N×3, previous camera frame) seen at pixels of
     the current frame (N×2), by cv2.solvePnPRansac then, optionally, cv2.solvePnPRefineLM on the inliers.
+    With initial_T_prev_cam, no RANSAC: that step is refined (always) on the correspondences it reprojects within
+    the threshold.
 
     Returns None when RANSAC fails or the result is not finite.
     """
@@ -44,27 +46,40 @@ def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: 
     object_points = np.ascontiguousarray(points_prev, np.float64)
     image_points = np.ascontiguousarray(keypoints_cur_px, np.float64)
     K = camera.K
-    try:
-        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-            object_points, image_points, K, None, iterationsCount=config.pnp_iterations,
-            reprojectionError=config.pnp_reprojection_px, confidence=config.pnp_confidence,
-            flags=cv2.SOLVEPNP_ITERATIVE)
-    except cv2.error:
-        return None
-    if not ok or inliers is None or len(inliers) < 6:
-        return None
-    inliers = inliers.reshape(-1)
-    if config.pnp_refine:
+    if initial_T_prev_cam is None:
+        try:
+            ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+                object_points, image_points, K, None, iterationsCount=config.pnp_iterations,
+                reprojectionError=config.pnp_reprojection_px, confidence=config.pnp_confidence,
+                flags=cv2.SOLVEPNP_ITERATIVE)
+        except cv2.error:
+            return None
+        if not ok or inliers is None or len(inliers) < 6:
+            return None
+        inliers = inliers.reshape(-1)
+    else:
+        T_cam_prev = invert_transform(initial_T_prev_cam)
+        rvec, tvec = cv2.Rodrigues(T_cam_prev[:3, :3])[0], T_cam_prev[:3, 3:4].copy()
+        inliers = _inliers(object_points, image_points, K, rvec, tvec, config.pnp_reprojection_px)
+        if len(inliers) < 6:
+            return None
+    if config.pnp_refine or initial_T_prev_cam is not None:
         rvec, tvec = cv2.solvePnPRefineLM(object_points[inliers], image_points[inliers], K, None, rvec, tvec)
         # The refined pose defines the inliers that are reported and used downstream.
-        projected = cv2.projectPoints(object_points, rvec, tvec, K, None)[0].reshape(-1, 2)
-        in_front = (object_points @ cv2.Rodrigues(rvec)[0][2] + tvec[2, 0]) > 0
-        errors = np.linalg.norm(projected - image_points, axis=1)
-        inliers = np.flatnonzero((errors <= config.pnp_reprojection_px) & in_front)
+        inliers = _inliers(object_points, image_points, K, rvec, tvec, config.pnp_reprojection_px)
     T_prev_cam = invert_transform(transform_from_rvec(rvec, tvec))
     if not np.all(np.isfinite(T_prev_cam)):
         return None
     return MotionEstimate(T_prev_cam, inliers.astype(np.int64))
+
+
+def _inliers(object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray, rvec: np.ndarray,
+             tvec: np.ndarray, threshold_px: float) -> np.ndarray:
+    """Indices of the points in front of the camera (rvec, tvec) that reproject within threshold_px."""
+    projected = cv2.projectPoints(object_points, rvec, tvec, K, None)[0].reshape(-1, 2)
+    in_front = (object_points @ cv2.Rodrigues(rvec)[0][2] + tvec[2, 0]) > 0
+    errors = np.linalg.norm(projected - image_points, axis=1)
+    return np.flatnonzero((errors <= threshold_px) & in_front)
 
 
 def step_covariance(num_inliers: int, config: VOConfig) -> np.ndarray:

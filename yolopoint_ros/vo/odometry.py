@@ -14,8 +14,9 @@ from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
 from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.vo.box_motion import static_boxes, stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
-from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
+from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes, keypoints_in_each_box
 from yolopoint_ros.vo.matching import Matches, match_features
 from yolopoint_ros.vo.mono_map import MonoMap, MonoStep
 from yolopoint_ros.vo.motion import (
@@ -43,6 +44,15 @@ class _Tracked:
 
 
 @dataclass(frozen=True)
+class _Dynamic:
+    """The previous frame's dynamic left keypoints (image pixels) and their stereo points (the box motion check's;
+    NaN rows without one, or all NaN without the check)."""
+
+    features: Features
+    points_cam: np.ndarray
+
+
+@dataclass(frozen=True)
 class _Filtered:
     left: Features
     right: Features | None
@@ -50,6 +60,20 @@ class _Filtered:
     boxes: np.ndarray
     dynamic_box_mask: np.ndarray
     stereo_left: Features  # what the stereo matching sees: `left`, or `left` then `dynamic` (carry-over mode)
+    right_all: Features | None  # the right image's keypoints before the filter
+
+
+@dataclass(frozen=True)
+class _StaticBoxes:
+    """What the box motion check found: the dynamic keypoints that rejoin the static set, the boxes found static,
+    and the temporal matches of the rejoining keypoints (match i: previous point points_prev[i], track id
+    track_ids_prev[i] or -1, seen at rejoining keypoint matches.index_b[i]; matches.index_a[i] = i)."""
+
+    rejoin: np.ndarray  # bool per dynamic keypoint
+    static_box: np.ndarray  # bool per box of the frame
+    matches: Matches
+    points_prev: np.ndarray
+    track_ids_prev: np.ndarray
 
 
 class VisualOdometry:
@@ -78,7 +102,7 @@ class VisualOdometry:
         self._T_world_cam = np.eye(4)
         self._last_good_step = np.eye(4)
         self._previous: _Tracked | None = None
-        self._previous_dynamic: Features | None = None
+        self._previous_dynamic: _Dynamic | None = None
         if self._mono is not None:
             self._mono.reset()
 
@@ -128,9 +152,37 @@ class VisualOdometry:
             state, step, inlier_keypoints, points_cam = self._mono_step(mono, gt_step_length_m)
             track_ids, scale_restarted = mono.track_ids, mono.scale_restarted
         else:
-            state, step, inlier_keypoints = self._estimate_step(left, temporal)
+            state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, self._points_of(temporal),
+                                                                temporal.index_b)
             scale_restarted = False
         timings["pose"] = _elapsed_ms(start)
+
+        features, dynamic, box_is_dynamic = filtered.left, filtered.dynamic, filtered.dynamic_box_mask
+        dynamic_points = np.full((len(dynamic), 3), np.nan)
+        num_matches = len(temporal)
+        if stereo and self.config.box_motion_check:
+            start = time.perf_counter()
+            assert filtered.right_all is not None
+            dynamic_points = self._triangulate(self._rectified(dynamic, 0), self._rectified(filtered.right_all, 1),
+                                               frame)
+            found = self._static_boxes(filtered, dynamic_points, temporal, step) if state is TrackingState.OK \
+                else None
+            if found is not None and found.rejoin.any():
+                # The rejoining keypoints follow the static ones; the pose is refined from the first one with them.
+                rejoining = dynamic.subset(found.rejoin)
+                index_cur = np.concatenate([temporal.index_b, len(features) + found.matches.index_b])
+                features = features.joined(rejoining)
+                left = left.joined(self._rectified(rejoining, 0))
+                points_cam = np.concatenate([points_cam, dynamic_points[found.rejoin]])
+                state, step, inlier_keypoints = self._estimate_step(
+                    left.keypoints_px, np.concatenate([self._points_of(temporal), found.points_prev]), index_cur,
+                    step)
+                track_ids = np.concatenate([track_ids, self._tracks.assign(len(rejoining), found.track_ids_prev,
+                                                                           found.matches)])
+                num_matches += len(found.matches)
+                dynamic, dynamic_points = dynamic.subset(~found.rejoin), dynamic_points[~found.rejoin]
+                box_is_dynamic = box_is_dynamic & ~found.static_box
+            timings["filter"] += _elapsed_ms(start)
         num_inliers = len(inlier_keypoints)
         inlier_mask = np.zeros(len(left), bool)
         if state is not TrackingState.LOST:
@@ -140,7 +192,7 @@ class VisualOdometry:
             self._last_good_step = step
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
-        self._previous_dynamic = filtered.dynamic
+        self._previous_dynamic = _Dynamic(dynamic, dynamic_points)
         if state is TrackingState.LOST:
             covariance = lost_step_covariance(step, self.config)
         else:  # the first frame's identity step is exact by definition: give it the reference covariance
@@ -150,9 +202,8 @@ class VisualOdometry:
                 covariance += unknown_scale_covariance(step)
         return FrameResult(
             stamp_s=frame.stamp_s, index=frame.index, T_world_cam=self._T_world_cam.copy(), T_prev_cam=step,
-            state=state, features=filtered.left, track_ids=track_ids,
-            dynamic_keypoints_px=filtered.dynamic.keypoints_px,
-            boxes=filtered.boxes, dynamic_box_mask=filtered.dynamic_box_mask, num_matches=len(temporal),
+            state=state, features=features, track_ids=track_ids, dynamic_keypoints_px=dynamic.keypoints_px,
+            boxes=filtered.boxes, dynamic_box_mask=box_is_dynamic, num_matches=num_matches,
             num_inliers=num_inliers, covariance=covariance, points_cam=points_cam, inlier_mask=inlier_mask,
             timings_ms=timings, map_points=int(np.isfinite(points_cam[:, 0]).sum()) if not stereo else 0,
             scale_restarted=scale_restarted,
@@ -195,8 +246,9 @@ class VisualOdometry:
         box_is_dynamic = dynamic_box_mask(left_boxes, class_names, self.config.dynamic_classes)
         if source == "none":
             left = detected[0]
-            return _Filtered(left, detected[1] if len(detected) > 1 else None, left.subset(np.zeros(len(left), bool)),
-                             left_boxes, box_is_dynamic, left)
+            right = detected[1] if len(detected) > 1 else None
+            return _Filtered(left, right, left.subset(np.zeros(len(left), bool)), left_boxes, box_is_dynamic, left,
+                             right)
         margin = self.config.box_margin_px
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right = None
@@ -211,15 +263,16 @@ class VisualOdometry:
         left, dynamic = detected[0].subset(~drop_left), detected[0].subset(drop_left)
         stereo_left = detected[0].subset(np.concatenate([np.flatnonzero(~drop_left), np.flatnonzero(drop_left)])) \
             if carry_over else left
-        return _Filtered(left, right, dynamic, left_boxes, box_is_dynamic, stereo_left)
+        return _Filtered(left, right, dynamic, left_boxes, box_is_dynamic, stereo_left,
+                         detected[1] if len(detected) > 1 else None)
 
     def _carried_over(self, left: Features, in_boxes: np.ndarray) -> np.ndarray:
         """Bool per left keypoint outside the boxes: it matches (mutual NN among the pairs within
         CARRY_OVER_RADIUS_PX) one that was dynamic in the previous frame."""
         carried = np.zeros(len(left), bool)
-        previous = self._previous_dynamic
-        if previous is None or len(previous) == 0 or in_boxes.all():
+        if self._previous_dynamic is None or len(self._previous_dynamic.features) == 0 or in_boxes.all():
             return carried
+        previous = self._previous_dynamic.features
         outside = np.flatnonzero(~in_boxes)
         current = left.subset(outside)
         before, now = previous.keypoints_px, current.keypoints_px
@@ -262,24 +315,69 @@ class VisualOdometry:
         points_cam[pairs.index_a[usable][near]] = points[near]
         return points_cam
 
-    def _estimate_step(self, left: Features, temporal: Matches) -> tuple[TrackingState, np.ndarray, np.ndarray]:
-        """(state, T_prev_cam, the indices of `left` keypoints that are the estimate's inliers) of this stereo
-        frame; a LOST step is the configured guess."""
+    def _points_of(self, temporal: Matches) -> np.ndarray:
+        """The previous frame's point (NaN: none) of each temporal match."""
+        return np.zeros((0, 3)) if self._previous is None else self._previous.points_cam[temporal.index_a]
+
+    def _estimate_step(self, keypoints_px: np.ndarray, points_prev: np.ndarray, index_cur: np.ndarray,
+                       initial_T_prev_cam: np.ndarray | None = None) -> tuple[TrackingState, np.ndarray, np.ndarray]:
+        """(state, T_prev_cam, the indices of the keypoints that are the estimate's inliers) of this stereo frame
+        from its correspondences: the previous frame's points (NaN rows: none) seen at keypoints_px[index_cur],
+        by PnP RANSAC, or refined from initial_T_prev_cam; a LOST step is the configured guess."""
         no_inliers = np.zeros(0, np.int64)
         if self._previous is None:
             return TrackingState.INITIALIZING, np.eye(4), no_inliers
         config = self.config
         estimate: MotionEstimate | None = None
-        points_prev = self._previous.points_cam[temporal.index_a]
         has_depth = np.isfinite(points_prev).all(axis=1)
-        used = temporal.index_b[has_depth]  # the current keypoints of the correspondences given to PnP
+        used = index_cur[has_depth]  # the current keypoints of the correspondences given to PnP
         if has_depth.sum() >= config.lost_inliers:
-            estimate = estimate_pnp(points_prev[has_depth], left.keypoints_px[used], self.camera, config)
+            estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
+                                    initial_T_prev_cam)
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
             return TrackingState.LOST, self._lost_guess(), inliers
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
         return state, estimate.T_prev_cam, inliers
+
+    def _pool(self, temporal: Matches) -> tuple[Features, np.ndarray, np.ndarray]:
+        """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
+        the previous static ones this frame's static keypoints did not match, then the previous dynamic ones."""
+        assert self._previous is not None and self._previous_dynamic is not None
+        unmatched = np.setdiff1d(np.arange(len(self._previous.features)), temporal.index_a)
+        dynamic = self._previous_dynamic
+        return (self._previous.features.subset(unmatched).joined(dynamic.features),
+                np.concatenate([self._previous.points_cam[unmatched], dynamic.points_cam]),
+                np.concatenate([self._previous.track_ids[unmatched], np.full(len(dynamic.features), -1, np.int32)]))
+
+    def _static_boxes(self, filtered: _Filtered, dynamic_points: np.ndarray, temporal: Matches,
+                      T_prev_cam: np.ndarray) -> _StaticBoxes | None:
+        """The box motion check (stereo, after an OK pose from the static keypoints): which dynamic boxes move with
+        the static world, and which dynamic keypoints rejoin the static set (inside such a box and no other
+        dynamic box; one carried over from the previous frame, in no box, stays dynamic)."""
+        if self._previous_dynamic is None or len(filtered.dynamic) == 0:
+            return None
+        pool, pool_points, pool_track_ids = self._pool(temporal)
+        matches = self._match(pool, filtered.dynamic)
+        points_prev, points_cur = pool_points[matches.index_a], dynamic_points[matches.index_b]
+        has_points = np.isfinite(points_prev).all(axis=1) & np.isfinite(points_cur).all(axis=1)
+        tested = np.zeros(len(filtered.dynamic), bool)
+        fitting = np.zeros(len(filtered.dynamic), bool)
+        tested[matches.index_b[has_points]] = True
+        fitting[matches.index_b[has_points]] = stereo_reprojection_errors_px(
+            self.camera, T_prev_cam, points_prev[has_points], points_cur[has_points]) <= self.config.pnp_reprojection_px
+        dynamic_boxes = np.flatnonzero(filtered.dynamic_box_mask)
+        in_box = keypoints_in_each_box(filtered.dynamic.keypoints_px, filtered.boxes[dynamic_boxes],
+                                       self.config.box_margin_px)
+        static = static_boxes(in_box, tested, fitting)
+        static_box = np.zeros(len(filtered.boxes), bool)
+        static_box[dynamic_boxes[static]] = True
+        rejoin = in_box[:, static].any(axis=1) & ~in_box[:, ~static].any(axis=1)
+        kept = rejoin[matches.index_b]
+        position = np.cumsum(rejoin) - 1  # a dynamic keypoint's index among the rejoining ones
+        return _StaticBoxes(rejoin, static_box,
+                            Matches(np.arange(kept.sum()), position[matches.index_b[kept]], matches.distances[kept]),
+                            pool_points[matches.index_a[kept]], pool_track_ids[matches.index_a[kept]])
 
     def _mono_step(self, mono: MonoStep, gt_step_length_m: float | None
                    ) -> tuple[TrackingState, np.ndarray, np.ndarray, np.ndarray]:
