@@ -47,6 +47,9 @@ yolopoint_vo:
     dynamic_classes: ["Pedestrian", "Car", "Truck", "Cyclist", "Van", "Tram"]
     # boxes grow by this many pixels on every side before filtering
     box_margin_px: 5.0
+    # stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked car) is static for the
+    # frame: its keypoints are kept and its detection is not dynamic
+    box_motion_check: false
     # largest L2 distance of a float-descriptor match (SuperPoint 0.7)
     max_l2_distance: 0.7
     # largest Hamming distance (bits) of a binary-descriptor match

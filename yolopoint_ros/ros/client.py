@@ -53,7 +53,7 @@ class Detections:
     boxes_px: np.ndarray  # M×4 float32 x_min, y_min, x_max, y_max in original-image pixels
     scores: np.ndarray  # M float32
     class_ids: np.ndarray  # M int32, index into the node's class_names
-    dynamic: np.ndarray  # M bool: the class is one of the node's dynamic classes
+    dynamic: np.ndarray  # M bool: its keypoints were removed (a dynamic class, not found static by box_motion_check)
 
     @staticmethod
     def from_boxes(boxes: np.ndarray, dynamic: np.ndarray) -> Detections:
@@ -143,7 +143,8 @@ def detections_to_detection2d_array(detections: Detections, class_names: Sequenc
 def detections_from_detection2d_array(msg: Detection2DArray, class_names: Sequence[str],
                                       dynamic_classes: Sequence[str] = ()) -> Detections:
     """The boxes of a Detection2DArray; class ids index `class_names` (the node's `~/class_names`), and a box is
-    dynamic when its class is in `dynamic_classes`. Only each detection's first hypothesis is read."""
+    dynamic when its class is in `dynamic_classes` (the message has no flag: a box the node's box_motion_check
+    found static is dynamic here but not in `~/detections`). Only each detection's first hypothesis is read."""
     index = {name: i for i, name in enumerate(class_names)}
     boxes, scores, class_ids, dynamic = [], [], [], []
     for detection in msg.detections:

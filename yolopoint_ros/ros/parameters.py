@@ -110,6 +110,8 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
         choices=("model", "none")),
     _vo("dynamic_classes", "class names whose boxes remove keypoints"),
     _vo("box_margin_px", "boxes grow by this many pixels on every side before filtering", 0.0, 200.0),
+    _vo("box_motion_check", "stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked "
+        "car) is static for the frame: its keypoints are kept and its detection is not dynamic"),
     _vo("max_l2_distance", "largest L2 distance of a float-descriptor match (SuperPoint 0.7)", 0.0, 2.0),
     _vo("max_hamming_distance", "largest Hamming distance (bits) of a binary-descriptor match", 1, 512),
     _vo("ratio_test", "Lowe ratio test threshold; 0 disables it", 0.0, 1.0),

@@ -43,9 +43,11 @@ class FrameResult:
     state: TrackingState
     features: Features  # static keypoints (after the dynamic filter) of the left image
     track_ids: np.ndarray  # int32 per static keypoint, stable while tracked
-    dynamic_keypoints_px: np.ndarray  # K×2 left-image keypoints removed by the dynamic filter
+    dynamic_keypoints_px: np.ndarray  # K×2 left-image keypoints removed by the dynamic filter (a box found static
+    # by the box motion check gives its keypoints back to `features`)
     boxes: np.ndarray  # M×6 boxes used by the filter (model or gt)
-    dynamic_box_mask: np.ndarray  # bool per box: its class is dynamic
+    dynamic_box_mask: np.ndarray  # bool per box: its keypoints were removed (a dynamic class, not found static by
+    # the box motion check)
     num_matches: int
     num_inliers: int
     covariance: np.ndarray  # 6×6, (x, y, z, rot_x, rot_y, rot_z) of the step, in the camera frame

@@ -1,0 +1,118 @@
+"""The box motion check (stereo): on real synthetic `urban` frames through the bundled model, a parked car's keypoints
+are kept with the check and dropped without it, a moving car's are dropped either way, and a frame without a
+trustworthy first pose (WEAK, LOST) is filtered as without the check."""
+
+import numpy as np
+import pytest
+
+from yolopoint_ros.classes import DEFAULT_DYNAMIC_CLASSES
+from yolopoint_ros.data.kitti import KittiSequence, labels_to_boxes
+from yolopoint_ros.features.factory import make_frontend
+from yolopoint_ros.tools import kitti_synth
+from yolopoint_ros.tools.vo_offline import kitti_frame
+from yolopoint_ros.vo.box_motion import stereo_reprojection_errors_px
+from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.dynamic_filter import keypoints_in_boxes
+from yolopoint_ros.vo.odometry import VisualOdometry
+from yolopoint_ros.vo.types import FrameResult, TrackingState
+
+FRAMES = 8  # `urban` seed 3 (a development seed): parked cars on both sides and a moving car ahead from frame 0
+MARGIN_PX = VOConfig().box_margin_px
+
+
+@pytest.fixture(scope="module")
+def urban(tmp_path_factory) -> KittiSequence:
+    root = tmp_path_factory.mktemp("urban")
+    assert kitti_synth.main([str(root), "--frames", str(FRAMES), "--seed", "3", "--scenario", "urban"]) == 0
+    return KittiSequence(root / "sequences" / "00")
+
+
+@pytest.fixture(scope="module")
+def frontend():
+    return make_frontend("yolopoint", device="cpu")
+
+
+def run(urban: KittiSequence, frontend, **config) -> list[FrameResult]:
+    vo = VisualOdometry(frontend, urban.camera, VOConfig(box_source="gt", **config))
+    return [vo.process(kitti_frame(urban, i)) for i in range(len(urban))]
+
+
+@pytest.fixture(scope="module")
+def without_check(urban, frontend) -> list[FrameResult]:
+    return run(urban, frontend)
+
+
+@pytest.fixture(scope="module")
+def with_check(urban, frontend) -> list[FrameResult]:
+    return run(urban, frontend, box_motion_check=True)
+
+
+def inside(keypoints_px: np.ndarray, label) -> np.ndarray:
+    return keypoints_in_boxes(keypoints_px, labels_to_boxes([label]), MARGIN_PX)
+
+
+def test_a_parked_cars_keypoints_are_kept_with_the_check_and_dropped_without_it(urban, without_check, with_check):
+    kept_frames = {}  # track id of a parked vehicle -> frames where its box was found static
+    for i, (off, on) in enumerate(zip(without_check, with_check, strict=True)):
+        assert on.state is off.state  # both OK from frame 1 on (INITIALIZING at 0)
+        labels = urban.labels(i)
+        dynamic = [label for label in labels if label.class_name in DEFAULT_DYNAMIC_CLASSES]
+        for k, label in enumerate(dynamic):
+            assert off.dynamic_box_mask[k] and not inside(off.features.keypoints_px, label).any()
+            if label.moving or on.dynamic_box_mask[k]:
+                continue
+            # Found static: every keypoint of its box that lies in no other (still dynamic) box is kept and not
+            # reported as dynamic; the frame keeps all its keypoints, static or dynamic.
+            others = labels_to_boxes([d for j, d in enumerate(dynamic) if j != k and on.dynamic_box_mask[j]])
+            assert not (inside(on.dynamic_keypoints_px, label)
+                        & ~keypoints_in_boxes(on.dynamic_keypoints_px, others, MARGIN_PX)).any()
+            assert inside(on.features.keypoints_px, label).any()
+            kept_frames.setdefault(label.track_id, []).append(i)
+        assert len(on.features) + len(on.dynamic_keypoints_px) == len(off.features) + len(off.dynamic_keypoints_px)
+        assert len(np.unique(on.track_ids)) == len(on.track_ids)
+    # measured: the two parked vehicles nearest the road (track ids 3, 34) are found static in 1 and 3 of 7 frames
+    assert len(kept_frames) >= 2 and sum(map(len, kept_frames.values())) >= 4, kept_frames
+    assert sum(on.num_inliers for on in with_check) > sum(off.num_inliers for off in without_check)
+
+
+def test_a_moving_cars_keypoints_are_dropped_with_or_without_the_check(urban, without_check, with_check):
+    checked = 0
+    for i, (off, on) in enumerate(zip(without_check, with_check, strict=True)):
+        dynamic = [label for label in urban.labels(i) if label.class_name in DEFAULT_DYNAMIC_CLASSES]
+        for k, label in enumerate(dynamic):
+            if label.moving and label.class_name == "Car":
+                for result in (off, on):
+                    assert result.dynamic_box_mask[k]
+                    assert not inside(result.features.keypoints_px, label).any()
+                checked += inside(on.dynamic_keypoints_px, label).sum()
+    assert checked >= 100  # measured: the car ahead, about 20 keypoints in each of the 8 frames
+
+
+@pytest.mark.parametrize("state, config", [(TrackingState.WEAK, {"min_inliers": 100000}),
+                                           (TrackingState.LOST, {"min_inliers": 100000, "lost_inliers": 100000})])
+def test_a_frame_without_a_trustworthy_first_pose_is_filtered_as_without_the_check(urban, frontend, state, config):
+    off = run(urban, frontend, **config)
+    on = run(urban, frontend, box_motion_check=True, **config)
+    assert all(result.state is state for result in on[1:])
+    for a, b in zip(off, on, strict=True):
+        np.testing.assert_array_equal(a.T_world_cam, b.T_world_cam)
+        np.testing.assert_array_equal(a.features.keypoints_px, b.features.keypoints_px)
+        np.testing.assert_array_equal(a.dynamic_keypoints_px, b.dynamic_keypoints_px)
+        np.testing.assert_array_equal(a.dynamic_box_mask, b.dynamic_box_mask)
+
+
+def test_the_stereo_error_sees_a_motion_along_the_line_of_sight(urban):
+    camera = urban.camera
+    points = np.array([[0.0, 0.0, 40.0], [-0.3, 0.5, 10.0]])
+    still = stereo_reprojection_errors_px(camera, np.eye(4), points, points)
+    np.testing.assert_allclose(still, 0.0, atol=1e-9)
+    # A car 40 m ahead on the optical axis that drove 2.5 m away in this frame: its left pixel stays, its disparity
+    # changes by 0.57 px (fx·b·Δz/(z(z+Δz))), so only the right image shows it.
+    moved = points + [0.0, 0.0, 2.5]
+    errors = stereo_reprojection_errors_px(camera, np.eye(4), points, moved)
+    left_only = np.linalg.norm(camera.project(points) - camera.project(moved), axis=1)
+    assert errors[0] > 0.5 > left_only[0]
+    # A point that the step puts behind the camera fits nothing.
+    step = np.eye(4)
+    step[2, 3] = 50.0
+    assert np.isinf(stereo_reprojection_errors_px(camera, step, points, points)).all()
