@@ -12,7 +12,7 @@ from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.box_motion import stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
-from yolopoint_ros.vo.dynamic_filter import keypoints_in_boxes
+from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import FrameResult, TrackingState
 
@@ -33,7 +33,7 @@ def frontend():
 
 
 def run(urban: KittiSequence, frontend, **config) -> list[FrameResult]:
-    vo = VisualOdometry(frontend, urban.camera, VOConfig(box_source="gt", **config))
+    vo = VisualOdometry(frontend, urban.camera, VOConfig(**{"box_source": "gt", **config}))
     return [vo.process(kitti_frame(urban, i)) for i in range(len(urban))]
 
 
@@ -116,3 +116,26 @@ def test_the_stereo_error_sees_a_motion_along_the_line_of_sight(urban):
     step = np.eye(4)
     step[2, 3] = 50.0
     assert np.isinf(stereo_reprojection_errors_px(camera, step, points, points)).all()
+
+
+def iou(box: np.ndarray, label) -> float:
+    x_min, y_min, x_max, y_max = label.box
+    w = max(0.0, min(box[2], x_max) - max(box[0], x_min))
+    h = max(0.0, min(box[3], y_max) - max(box[1], y_min))
+    union = (box[2] - box[0]) * (box[3] - box[1]) + (x_max - x_min) * (y_max - y_min) - w * h
+    return w * h / union
+
+
+def test_with_the_carry_over_the_model_boxes_found_static_are_parked_vehicles(urban, frontend):
+    """stereo_right_boxes false: the right image has no boxes, the left image's dynamic keypoints are carried over."""
+    results = run(urban, frontend, box_motion_check=True, stereo_right_boxes=False, box_source="model")
+    found = 0
+    for i, result in enumerate(results):
+        of_dynamic_class = dynamic_box_mask(result.boxes, frontend.class_names, DEFAULT_DYNAMIC_CLASSES)
+        for box in result.boxes[of_dynamic_class & ~result.dynamic_box_mask]:  # found static
+            labels = urban.labels(i)
+            assert max((iou(box, label) for label in labels if not label.moving), default=0.0) >= 0.5
+            assert max((iou(box, label) for label in labels if label.moving), default=0.0) < 0.5
+            assert keypoints_in_boxes(result.features.keypoints_px, box[None], 0.0).any()
+            found += 1
+    assert found >= 3, found  # measured:
