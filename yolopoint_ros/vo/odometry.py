@@ -181,6 +181,7 @@ class VisualOdometry:
                                                                            found.matches)])
                 num_matches += len(found.matches)
                 dynamic, dynamic_points = dynamic.subset(~found.rejoin), dynamic_points[~found.rejoin]
+            if found is not None:
                 box_is_dynamic = box_is_dynamic & ~found.static_box
             timings["filter"] += _elapsed_ms(start)
         num_inliers = len(inlier_keypoints)
