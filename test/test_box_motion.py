@@ -70,7 +70,8 @@ def test_a_parked_cars_keypoints_are_kept_with_the_check_and_dropped_without_it(
             kept_frames.setdefault(label.track_id, []).append(i)
         assert len(on.features) + len(on.dynamic_keypoints_px) == len(off.features) + len(off.dynamic_keypoints_px)
         assert len(np.unique(on.track_ids)) == len(on.track_ids)
-    # measured: the two parked vehicles nearest the road (track ids 3, 34) are found static in 1 and 3 of 7 frames
+    # measured: 4 parked vehicles found static in 8 frame-boxes (Van 4 in frames 2, 3, 5, 6; Van 17 in 4, 6; Cars 3
+    # and 14 in 1), and 957 pose inliers over the 8 frames against 851 without the check
     assert len(kept_frames) >= 2 and sum(map(len, kept_frames.values())) >= 4, kept_frames
     assert sum(on.num_inliers for on in with_check) > sum(off.num_inliers for off in without_check)
 
@@ -85,7 +86,7 @@ def test_a_moving_cars_keypoints_are_dropped_with_or_without_the_check(urban, wi
                     assert result.dynamic_box_mask[k]
                     assert not inside(result.features.keypoints_px, label).any()
                 checked += inside(on.dynamic_keypoints_px, label).sum()
-    assert checked >= 100  # measured: the car ahead, about 20 keypoints in each of the 8 frames
+    assert checked >= 100  # measured: 223 keypoints of moving cars over the 8 frames
 
 
 @pytest.mark.parametrize("state, config", [(TrackingState.WEAK, {"min_inliers": 100000}),
@@ -138,4 +139,4 @@ def test_with_the_carry_over_the_model_boxes_found_static_are_parked_vehicles(ur
             assert max((iou(box, label) for label in labels if label.moving), default=0.0) < 0.5
             assert keypoints_in_boxes(result.features.keypoints_px, box[None], 0.0).any()
             found += 1
-    assert found >= 3, found  # measured:
+    assert found >= 3, found  # measured: 7 boxes found static over the 8 frames
