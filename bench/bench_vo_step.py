@@ -83,14 +83,14 @@ def main(argv: list[str] | None = None) -> int:
             frontends[f"yolopoint-{variant}"] = (
                 make_frontend("yolopoint", device=args.device) if variant == "n"
                 else YoloPointFrontend(benchmark_model(variant, first), KITTI_CLASSES, RANDOM_NET, device=args.device))
-        # The bundled N's options: the right image without boxes (stereo_right_boxes false) and the box motion check
-        # (the same frontend, so only stereo rows differ), onnx_int8, and the bfloat16 OpenVINO backend where the CPU
-        # and runtime have it.
+        # The bundled N's options: the right image without boxes (stereo_right_boxes false) and without the box motion
+        # check (the same frontend, so only stereo rows differ), onnx_int8, and the bfloat16 OpenVINO backend where
+        # the CPU and runtime have it.
         settings = {"yolopoint-n right: keypoints only": {"stereo_right_boxes": False},
-                    "yolopoint-n box motion check": {"box_motion_check": True}}
+                    "yolopoint-n no box motion check": {"box_motion_check": False}}
         if "n" in args.variants and args.device == "cpu":
             frontends["yolopoint-n right: keypoints only"] = frontends["yolopoint-n"]
-            frontends["yolopoint-n box motion check"] = frontends["yolopoint-n"]
+            frontends["yolopoint-n no box motion check"] = frontends["yolopoint-n"]
             if onnx_available():
                 frontends["yolopoint-n onnx_int8"] = make_frontend("yolopoint",
                                                                    yolopoint_settings={"backend": "onnx_int8"})

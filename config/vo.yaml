@@ -49,7 +49,7 @@ yolopoint_vo:
     box_margin_px: 5.0
     # stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked car) is static for the
     # frame: its keypoints are kept and its detection is not dynamic
-    box_motion_check: false
+    box_motion_check: true
     # largest L2 distance of a float-descriptor match (SuperPoint 0.7)
     max_l2_distance: 0.7
     # largest Hamming distance (bits) of a binary-descriptor match

@@ -39,7 +39,7 @@ def run(urban: KittiSequence, frontend, **config) -> list[FrameResult]:
 
 @pytest.fixture(scope="module")
 def without_check(urban, frontend) -> list[FrameResult]:
-    return run(urban, frontend)
+    return run(urban, frontend, box_motion_check=False)
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +92,7 @@ def test_a_moving_cars_keypoints_are_dropped_with_or_without_the_check(urban, wi
 @pytest.mark.parametrize("state, config", [(TrackingState.WEAK, {"min_inliers": 100000}),
                                            (TrackingState.LOST, {"min_inliers": 100000, "lost_inliers": 100000})])
 def test_a_frame_without_a_trustworthy_first_pose_is_filtered_as_without_the_check(urban, frontend, state, config):
-    off = run(urban, frontend, **config)
+    off = run(urban, frontend, box_motion_check=False, **config)
     on = run(urban, frontend, box_motion_check=True, **config)
     assert all(result.state is state for result in on[1:])
     for a, b in zip(off, on, strict=True):

@@ -48,11 +48,17 @@ def test_stereo_run_writes_trajectory_and_timings_and_says_what_it_used(wall_seq
 def test_gt_boxes_remove_keypoints_and_frames_select_a_range(wall_sequence, tmp_path):
     trajectory, timings = tmp_path / "traj.txt", tmp_path / "timings.csv"
     assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--frontend", "orb",
-                 "--boxes", "gt", "--frames", "2:6", "--no-progress"]) == 0
+                 "--boxes", "gt", "--frames", "2:6", "--no-progress", "--no-box-motion-check"]) == 0
     rows = read_rows(timings)
     assert [int(row["frame"]) for row in rows] == [2, 3, 4, 5]
     assert all(int(row["dynamic_removed"]) > 20 for row in rows)
     assert len(read_poses(trajectory)) == 4
+    # The wall world's boxed object stands still: with the box motion check (the default) it is found static
+    # once a frame has a pose to test it against, and its keypoints are kept.
+    assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--frontend", "orb",
+                 "--boxes", "gt", "--frames", "2:6", "--no-progress"]) == 0
+    removed = [int(row["dynamic_removed"]) for row in read_rows(timings)]
+    assert removed[0] > 20 and min(removed[1:]) == 0, removed
 
 
 def test_mono_with_ground_truth_scale_states_its_scale_source(wall_sequence, tmp_path, capsys):

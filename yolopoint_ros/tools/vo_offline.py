@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mode", choices=MODES, default="stereo")
     parser.add_argument("--boxes", choices=BOX_SOURCES, default="model",
                         help="dynamic-filter boxes: from the frontend, the sequence labels, or no filtering")
+    parser.add_argument("--no-box-motion-check", action="store_true",
+                        help="stereo: drop the keypoints of every dynamic box, also of those whose keypoints fit the "
+                             "camera's motion (parked cars), as before box_motion_check")
     parser.add_argument("--scale", choices=SCALE_SOURCES, default="map",
                         help="mono scale: map (fixed at initialisation, first baseline of length 1), or step "
                              "lengths from the ground-truth poses (the paper's protocol)")
@@ -98,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
                           "drop them or use --frontend yolopoint")
     frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features,
                              parse_settings(args.yolopoint))
-    config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale)
+    config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale,
+                      box_motion_check=not args.no_box_motion_check)
     vo = VisualOdometry(frontend, sequence.camera, config)
     scale = {"stereo": "stereo baseline (metric)", "gt": "ground-truth step lengths",
              "map": "the map's, fixed at initialisation (first baseline 1, no metric scale)"}[vo.scale_source]

@@ -32,7 +32,9 @@ class VOConfig:
     # state OK only). A box whose keypoints fit it (vo/box_motion.py: most of those with a temporal match and a
     # stereo point within pnp_reprojection_px in both images, at least 6 of them) is static for the frame, a
     # parked car: its keypoints rejoin the static set and the pose is estimated again with them. Ignored in mono.
-    box_motion_check: bool = False
+    # On by default: better or level with the model's boxes on every development and held-out seed measured, at
+    # 3-6 ms per frame (docs/experiments.md, "Parked cars").
+    box_motion_check: bool = True
     # Mutual-NN matching of float unit descriptors: largest accepted L2 distance, (0, 2] (SuperPoint 0.7).
     max_l2_distance: float = 0.7
     # Mutual-NN matching of packed binary descriptors: largest accepted Hamming distance in bits, [1, 512].
