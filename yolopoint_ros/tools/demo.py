@@ -9,6 +9,7 @@ of the ROS part.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -34,6 +35,7 @@ RECORDED_TOPICS = (
                                             "detections_2d", "class_names", "debug_image/compressed")),
 )
 MAP_RANGE_M = 20.0  # landmark_map --max-range: stereo depth noise grows with the square of the range
+MAP_IDLE_TIMEOUT_S = 5.0  # landmark_map --idle-timeout: the node sends a cloud per frame, several per second
 
 
 def _config_file(name: str) -> Path:
@@ -80,8 +82,10 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
     # Receive times on the wall clock, as rosbag2 records (sim time is 0 until the first /clock).
     recorder_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_recorder", str(out / "outputs"), "--topics",
                     *RECORDED_TOPICS]
+    # The map stops by itself once the node's clouds have stopped coming (counted from the first), so the last
+    # frame's cloud and TF are in it; a SIGINT right after the node's last trajectory line could cut them off.
     mapper_cmd = [sys.executable, "-m", "yolopoint_ros.ros.landmark_map", "--out", str(out / "map"), "--max-range",
-                  str(MAP_RANGE_M), "--inliers-only"]
+                  str(MAP_RANGE_M), "--inliers-only", "--idle-timeout", str(MAP_IDLE_TIMEOUT_S)]
     # Only the topics the node subscribes to, so waiting for their subscriber cannot hang on the others.
     player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
                   "--topics", *CAMERA_TOPICS, "--wait-for-subscribers"]
@@ -103,6 +107,8 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
         if player.returncode != 0:
             raise SystemExit(f"yolopoint_demo: bag_player exited with code {player.returncode}")
         _wait_for_lines(trajectory, frames, timeout_s=30.0)
+        with contextlib.suppress(subprocess.TimeoutExpired):  # stopped below
+            mapper.wait(timeout=MAP_IDLE_TIMEOUT_S + 10.0)
     finally:  # also on Ctrl-C: no process is left running; the recorder and the map finish their files
         for process in reversed(processes):
             _stop(process)
