@@ -104,9 +104,7 @@ class _Unseen:
     def joined(self, other: _Unseen, frame: int) -> _Unseen:
         """Both sets, without those unseen for more than _UNSEEN_FRAMES frames."""
         keep = np.r_[self.last_seen, other.last_seen] >= frame - _UNSEEN_FRAMES
-        a, b = self.descriptors, other.descriptors
-        descriptors = Features(np.r_[a.keypoints_px, b.keypoints_px][keep], np.r_[a.scores, b.scores][keep],
-                               np.concatenate([a.descriptors, b.descriptors])[keep], a.boxes, a.binary)
+        descriptors = self.descriptors.joined(other.descriptors).subset(keep)
         tracks = _Tracks(*(np.concatenate([x, y])[keep] for x, y in
                            ((self.tracks.points, other.tracks.points), (self.tracks.first_x, other.tracks.first_x),
                             (self.tracks.first_P, other.tracks.first_P))))

@@ -152,8 +152,8 @@ class VisualOdometry:
             state, step, inlier_keypoints, points_cam = self._mono_step(mono, gt_step_length_m)
             track_ids, scale_restarted = mono.track_ids, mono.scale_restarted
         else:
-            state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, self._points_of(temporal),
-                                                                temporal.index_b)
+            points_prev = self._points_of(temporal)
+            state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, points_prev, temporal.index_b)
             scale_restarted = False
         timings["pose"] = _elapsed_ms(start)
 
@@ -175,8 +175,7 @@ class VisualOdometry:
                 left = left.joined(self._rectified(rejoining, 0))
                 points_cam = np.concatenate([points_cam, dynamic_points[found.rejoin]])
                 state, step, inlier_keypoints = self._estimate_step(
-                    left.keypoints_px, np.concatenate([self._points_of(temporal), found.points_prev]), index_cur,
-                    step)
+                    left.keypoints_px, np.concatenate([points_prev, found.points_prev]), index_cur, step)
                 track_ids = np.concatenate([track_ids, self._tracks.assign(len(rejoining), found.track_ids_prev,
                                                                            found.matches)])
                 num_matches += len(found.matches)
