@@ -47,6 +47,8 @@ yolopoint_vo:
     dynamic_classes: ["Pedestrian", "Car", "Truck", "Cyclist", "Van", "Tram"]
     # boxes grow by this many pixels on every side before filtering
     box_margin_px: 5.0
+    # ... plus this share of the box's width on the left and right and of its height at the top and bottom
+    box_margin_share: 0.0
     # stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked car) is static for the
     # frame: its keypoints are kept and its detection is not dynamic
     box_motion_check: true
@@ -75,6 +77,9 @@ yolopoint_vo:
     pnp_confidence: 0.999
     # refine the PnP pose with Levenberg-Marquardt on its inliers
     pnp_refine: true
+    # stereo: a WEAK PnP step farther than this times dt squared from the constant-velocity prediction (a missed
+    # moving object) is refined from the prediction instead, or LOST; 0 = off
+    max_acceleration_mps2: 0.0
     # fewer inliers than this gives state WEAK (covariance inflated)
     min_inliers: 30
     # fewer matches/inliers than this gives state LOST

@@ -110,6 +110,8 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
         choices=("model", "none")),
     _vo("dynamic_classes", "class names whose boxes remove keypoints"),
     _vo("box_margin_px", "boxes grow by this many pixels on every side before filtering", 0.0, 200.0),
+    _vo("box_margin_share", "... plus this share of the box's width on the left and right and of its height at the "
+        "top and bottom", 0.0, 1.0),
     _vo("box_motion_check", "stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked "
         "car) is static for the frame: its keypoints are kept and its detection is not dynamic"),
     _vo("max_l2_distance", "largest L2 distance of a float-descriptor match (SuperPoint 0.7)", 0.0, 2.0),
@@ -125,6 +127,9 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("pnp_iterations", "PnP RANSAC iterations", 10, 100000),
     _vo("pnp_confidence", "PnP RANSAC confidence", 0.0, 1.0),
     _vo("pnp_refine", "refine the PnP pose with Levenberg-Marquardt on its inliers"),
+    _vo("max_acceleration_mps2", "stereo: a WEAK PnP step farther than this times dt squared from the "
+        "constant-velocity prediction (a missed moving object) is refined from the prediction instead, or LOST; "
+        "0 = off", 0.0, 1.0e4),
     _vo("min_inliers", "fewer inliers than this gives state WEAK (covariance inflated)", 6, 100000),
     _vo("lost_inliers", "fewer matches/inliers than this gives state LOST", 5, 100000),
     _vo("essential_method", "mono initialisation: essential matrix estimator, ransac or usac",

@@ -28,6 +28,9 @@ class VOConfig:
     dynamic_classes: tuple[str, ...] = DEFAULT_DYNAMIC_CLASSES
     # Boxes grow by this many pixels on every side before filtering, [0, 200].
     box_margin_px: float = 5.0
+    # ... plus this share of the box's width on the left and right and of its height at the top and bottom, [0, 1]
+    # (a box that is tight on a near vehicle leaves its edge keypoints outside a fixed margin).
+    box_margin_share: float = 0.0
     # Stereo: test each dynamic box against the motion estimated from the keypoints outside the boxes (frames in
     # state OK only). A box whose keypoints fit it (vo/box_motion.py: most of those with a temporal match and a
     # stereo point within pnp_reprojection_px in both images, at least 6 of them) is static for the frame, a
@@ -62,6 +65,12 @@ class VOConfig:
     pnp_reprojection_px: float = 1.0
     pnp_iterations: int = 200
     pnp_confidence: float = 0.999
+    # Stereo: the motion prior check, 0 = off. A PnP step whose translation lies farther than
+    # max_acceleration_mps2·dt² (dt: the frame interval from the stamps) from the constant-velocity prediction (the
+    # last good step) is one the platform cannot make, most likely fitted to a moving object the boxes missed: the
+    # step is refined from the prediction on the correspondences that fit it instead, and the frame is LOST with the
+    # constant-velocity guess when fewer than lost_inliers do. [0, 1e4] m/s².
+    max_acceleration_mps2: float = 0.0
     # Refine the RANSAC pose with cv2.solvePnPRefineLM on its inliers.
     pnp_refine: bool = True
     # Fewer inliers than this gives state WEAK (pose kept, covariance inflated), >= 6.
@@ -121,6 +130,7 @@ class VOConfig:
             )
         object.__setattr__(self, "dynamic_classes", tuple(self.dynamic_classes))
         _range("box_margin_px", self.box_margin_px, 0.0, 200.0)
+        _range("box_margin_share", self.box_margin_share, 0.0, 1.0)
         _range("max_l2_distance", self.max_l2_distance, 0.0, 2.0, low_open=True)
         _range("max_hamming_distance", self.max_hamming_distance, 1, 512)
         _range("ratio_test", self.ratio_test, 0.0, 1.0, high_open=True)
@@ -131,6 +141,7 @@ class VOConfig:
         _range("stereo_patch_radius_px", self.stereo_patch_radius_px, 0, 15)
         _range("stereo_search_radius_px", self.stereo_search_radius_px, 1, 10)
         _range("pnp_reprojection_px", self.pnp_reprojection_px, 0.0, 50.0, low_open=True)
+        _range("max_acceleration_mps2", self.max_acceleration_mps2, 0.0, 1.0e4)
         _range("pnp_iterations", self.pnp_iterations, 10, 100000)
         _range("pnp_confidence", self.pnp_confidence, 0.0, 1.0, low_open=True, high_open=True)
         _range("min_inliers", self.min_inliers, 6, 100000)

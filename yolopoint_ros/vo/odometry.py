@@ -101,6 +101,9 @@ class VisualOdometry:
         """Forget the trajectory and the tracked keypoints: the next frame becomes the new origin."""
         self._T_world_cam = np.eye(4)
         self._last_good_step = np.eye(4)
+        self._motion_known = False  # _last_good_step is an estimated step (not the first frame's identity)
+        self._previous_stamp_s: float | None = None
+        self._max_step_change_m = np.inf  # this frame's bound of the motion prior check
         self._previous: _Tracked | None = None
         self._previous_dynamic: _Dynamic | None = None
         if self._mono is not None:
@@ -153,6 +156,7 @@ class VisualOdometry:
             track_ids, scale_restarted = mono.track_ids, mono.scale_restarted
         else:
             points_prev = self._points_of(temporal)
+            self._max_step_change_m = self._step_change_bound(frame.stamp_s)
             state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, points_prev, temporal.index_b)
             scale_restarted = False
         timings["pose"] = _elapsed_ms(start)
@@ -190,6 +194,8 @@ class VisualOdometry:
 
         if state in (TrackingState.OK, TrackingState.WEAK):
             self._last_good_step = step
+            self._motion_known = True
+        self._previous_stamp_s = frame.stamp_s
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
         self._previous_dynamic = _Dynamic(dynamic, dynamic_points)
@@ -253,8 +259,8 @@ class VisualOdometry:
             right = detected[1] if len(detected) > 1 else None
             return _Filtered(left, right, left.subset(np.zeros(len(left), bool)), left_boxes, box_is_dynamic, left,
                              right)
-        margin = self.config.box_margin_px
-        drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
+        margin, share = self.config.box_margin_px, self.config.box_margin_share
+        drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin, share)
         right = None
         carry_over = len(detected) > 1 and source == "model" and not self.config.stereo_right_boxes
         if carry_over:
@@ -262,7 +268,7 @@ class VisualOdometry:
             right = detected[1]
         elif len(detected) > 1:
             right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
-            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
+            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin, share)
             right = detected[1].subset(~drop_right)
         left, dynamic = detected[0].subset(~drop_left), detected[0].subset(drop_left)
         stereo_left = detected[0].subset(np.concatenate([np.flatnonzero(~drop_left), np.flatnonzero(drop_left)])) \
@@ -338,11 +344,33 @@ class VisualOdometry:
         if has_depth.sum() >= config.lost_inliers:
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
                                     initial_T_prev_cam)
+        if estimate is not None and initial_T_prev_cam is None and estimate.num_inliers < config.min_inliers \
+                and self._implausible(estimate.T_prev_cam):
+            # A weak step the platform cannot make: most likely fitted to a moving object the boxes missed (a van
+            # moving with the camera), whose points lie off the prediction, so the step is estimated again from the
+            # prediction on the correspondences that fit it. A step with min_inliers inliers is trusted as it is.
+            estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
+                                    self._last_good_step)
+            if estimate is not None and self._implausible(estimate.T_prev_cam):  # refined back onto the object
+                estimate = None
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
             return TrackingState.LOST, self._lost_guess(), inliers
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
         return state, estimate.T_prev_cam, inliers
+
+    def _step_change_bound(self, stamp_s: float) -> float:
+        """How far (m) this frame's step may lie from the constant-velocity prediction: max_acceleration_mps2·dt²
+        (inf: the check is off, no step was estimated yet, or the stamps do not advance)."""
+        a_max = self.config.max_acceleration_mps2
+        if a_max == 0 or not self._motion_known or self._previous_stamp_s is None:
+            return np.inf
+        dt = stamp_s - self._previous_stamp_s
+        return a_max * dt * dt if dt > 0 else np.inf
+
+    def _implausible(self, T_prev_cam: np.ndarray) -> bool:
+        """The step's translation is farther from the constant-velocity prediction than the platform can move."""
+        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._last_good_step[:3, 3]) > self._max_step_change_m)
 
     def _pool(self, temporal: Matches) -> tuple[Features, np.ndarray, np.ndarray]:
         """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
@@ -372,7 +400,7 @@ class VisualOdometry:
             self.camera, T_prev_cam, points_prev[has_points], points_cur[has_points]) <= self.config.pnp_reprojection_px
         dynamic_boxes = np.flatnonzero(filtered.dynamic_box_mask)
         in_box = keypoints_in_each_box(filtered.dynamic.keypoints_px, filtered.boxes[dynamic_boxes],
-                                       self.config.box_margin_px)
+                                       self.config.box_margin_px, self.config.box_margin_share)
         static = static_boxes(in_box, tested, fitting)
         static_box = np.zeros(len(filtered.boxes), bool)
         static_box[dynamic_boxes[static]] = True

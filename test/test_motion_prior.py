@@ -1,0 +1,84 @@
+"""The motion prior check (stereo, max_acceleration_mps2): on real synthetic `highway` frames through the bundled
+model, a WEAK step farther from the constant-velocity prediction than max_acceleration_mps2·dt² is replaced by the
+prediction's (refined, or LOST with the guess), a step within the bound or with min_inliers inliers is kept, and the
+bound grows with the frame interval.
+
+The implausible step is made as a missed van moving with the camera makes it (`highway` seed 5, docs/experiments.md):
+the last frame's images come again, one frame interval later, so PnP finds the camera standing still while it drove
+~2.4 m per frame before."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.features.factory import make_frontend
+from yolopoint_ros.tools import kitti_synth
+from yolopoint_ros.tools.vo_offline import kitti_frame
+from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.odometry import VisualOdometry
+from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
+
+FRAMES = 5  # `highway` seed 2 (a development seed), 10 Hz
+A_MAX = 100.0  # m/s²: 1 m per step at 10 Hz, the measured setting
+ALL_WEAK = 100000  # min_inliers above any frame's inlier count: every step is WEAK, as on the missed van's frames
+
+
+@pytest.fixture(scope="module")
+def highway(tmp_path_factory) -> KittiSequence:
+    root = tmp_path_factory.mktemp("highway")
+    assert kitti_synth.main([str(root), "--frames", str(FRAMES), "--seed", "2", "--scenario", "highway"]) == 0
+    return KittiSequence(root / "sequences" / "00")
+
+
+@pytest.fixture(scope="module")
+def frontend():
+    return make_frontend("yolopoint", device="cpu")
+
+
+def frames(highway: KittiSequence, time_scale: float = 1.0) -> list[Frame]:
+    """The sequence, then its last frame's images again one frame interval later (stamps times time_scale)."""
+    seen = [kitti_frame(highway, i) for i in range(len(highway))]
+    dt = seen[-1].stamp_s - seen[-2].stamp_s
+    again = dataclasses.replace(seen[-1], stamp_s=seen[-1].stamp_s + dt, index=seen[-1].index + 1)
+    return [dataclasses.replace(f, stamp_s=f.stamp_s * time_scale) for f in [*seen, again]]
+
+
+def run(frontend, highway: KittiSequence, sequence: list[Frame], **config) -> list[FrameResult]:
+    vo = VisualOdometry(frontend, highway.camera, VOConfig(**config))
+    return [vo.process(frame) for frame in sequence]
+
+
+def length(T: np.ndarray) -> float:
+    return float(np.linalg.norm(T[:3, 3]))
+
+
+@pytest.fixture(scope="module")
+def weak_off(frontend, highway) -> list[FrameResult]:
+    return run(frontend, highway, frames(highway), min_inliers=ALL_WEAK)
+
+
+def test_a_weak_step_the_car_cannot_make_keeps_the_predicted_motion(frontend, highway, weak_off):
+    on = run(frontend, highway, frames(highway), min_inliers=ALL_WEAK, max_acceleration_mps2=A_MAX)
+    # The real steps (~2.4 m, changing by a few cm) are within the bound: the same poses as without the check.
+    for before, after in zip(weak_off[:-1], on[:-1], strict=True):
+        assert after.state is before.state and np.array_equal(after.T_prev_cam, before.T_prev_cam)
+    assert all(result.state is TrackingState.WEAK for result in on[1:-1])
+    predicted = on[-2].T_prev_cam
+    assert length(predicted) > 2.0
+    # Without the check the repeated images give a standstill; with it the step stays within 1 m of the prediction.
+    assert length(weak_off[-1].T_prev_cam) < 0.05
+    assert on[-1].state in (TrackingState.WEAK, TrackingState.LOST)
+    assert np.linalg.norm(on[-1].T_prev_cam[:3, 3] - predicted[:3, 3]) <= A_MAX * 0.1 ** 2 + 1e-6
+
+
+def test_a_step_with_min_inliers_inliers_is_trusted(frontend, highway):
+    on = run(frontend, highway, frames(highway), max_acceleration_mps2=A_MAX)
+    assert on[-1].state is TrackingState.OK and length(on[-1].T_prev_cam) < 0.05
+
+
+def test_the_bound_grows_with_the_frame_interval(frontend, highway, weak_off):
+    # Frames 1 s apart: the bound is 100 m, so the standstill after ~2.4 m per second is possible and kept.
+    slow = run(frontend, highway, frames(highway, time_scale=10.0), min_inliers=ALL_WEAK, max_acceleration_mps2=A_MAX)
+    assert np.array_equal(slow[-1].T_prev_cam, weak_off[-1].T_prev_cam)
