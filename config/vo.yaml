@@ -47,8 +47,6 @@ yolopoint_vo:
     dynamic_classes: ["Pedestrian", "Car", "Truck", "Cyclist", "Van", "Tram"]
     # boxes grow by this many pixels on every side before filtering
     box_margin_px: 5.0
-    # ... plus this share of the box's width on the left and right and of its height at the top and bottom
-    box_margin_share: 0.0
     # stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked car) is static for the
     # frame: its keypoints are kept and its detection is not dynamic
     box_motion_check: true

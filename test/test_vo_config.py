@@ -14,7 +14,7 @@ def test_defaults_are_valid_and_follow_superpoint():
 @pytest.mark.parametrize(("field", "value"), [
     ("mode", "trinocular"), ("box_source", "lidar"), ("scale_source", "imu"), ("essential_method", "lmeds"),
     ("lost_motion", "teleport"), ("dynamic_classes", "Car"), ("box_margin_px", -1.0),
-    ("box_margin_share", 1.5), ("max_acceleration_mps2", -1.0),
+    ("max_acceleration_mps2", -1.0),
     ("max_l2_distance", 0.0), ("max_l2_distance", float("nan")), ("max_hamming_distance", 0),
     ("ratio_test", 1.0), ("epipolar_tolerance_px", 25.0), ("min_disparity_px", 0.0),
     ("max_disparity_px", 0.5), ("pnp_iterations", 5), ("pnp_iterations", 200.0), ("pnp_confidence", 1.0),

@@ -110,8 +110,6 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
         choices=("model", "none")),
     _vo("dynamic_classes", "class names whose boxes remove keypoints"),
     _vo("box_margin_px", "boxes grow by this many pixels on every side before filtering", 0.0, 200.0),
-    _vo("box_margin_share", "... plus this share of the box's width on the left and right and of its height at the "
-        "top and bottom", 0.0, 1.0),
     _vo("box_motion_check", "stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked "
         "car) is static for the frame: its keypoints are kept and its detection is not dynamic"),
     _vo("max_l2_distance", "largest L2 distance of a float-descriptor match (SuperPoint 0.7)", 0.0, 2.0),

@@ -28,9 +28,6 @@ class VOConfig:
     dynamic_classes: tuple[str, ...] = DEFAULT_DYNAMIC_CLASSES
     # Boxes grow by this many pixels on every side before filtering, [0, 200].
     box_margin_px: float = 5.0
-    # ... plus this share of the box's width on the left and right and of its height at the top and bottom, [0, 1]
-    # (a box that is tight on a near vehicle leaves its edge keypoints outside a fixed margin).
-    box_margin_share: float = 0.0
     # Stereo: test each dynamic box against the motion estimated from the keypoints outside the boxes (frames in
     # state OK only). A box whose keypoints fit it (vo/box_motion.py: most of those with a temporal match and a
     # stereo point within pnp_reprojection_px in both images, at least 6 of them) is static for the frame, a
@@ -65,11 +62,12 @@ class VOConfig:
     pnp_reprojection_px: float = 1.0
     pnp_iterations: int = 200
     pnp_confidence: float = 0.999
-    # Stereo: the motion prior check, 0 = off. A PnP step whose translation lies farther than
-    # max_acceleration_mps2·dt² (dt: the frame interval from the stamps) from the constant-velocity prediction (the
-    # last good step) is one the platform cannot make, most likely fitted to a moving object the boxes missed: the
-    # step is refined from the prediction on the correspondences that fit it instead, and the frame is LOST with the
-    # constant-velocity guess when fewer than lost_inliers do. [0, 1e4] m/s².
+    # Stereo: the motion prior check, 0 = off. A WEAK PnP step (fewer than min_inliers inliers) whose translation lies
+    # farther than max_acceleration_mps2·dt² (dt: the frame interval from the stamps) from the constant-velocity
+    # prediction (of the last 3 good steps, the one with the medoid translation) is one the platform cannot make,
+    # most likely fitted to a moving object the boxes missed: the step is refined from the prediction on the
+    # correspondences that fit it instead, and the frame is LOST with the constant-velocity guess when fewer than
+    # lost_inliers do or the refinement leaves the bound. [0, 1e4] m/s² (docs/experiments.md, "Missed vehicles").
     max_acceleration_mps2: float = 0.0
     # Refine the RANSAC pose with cv2.solvePnPRefineLM on its inliers.
     pnp_refine: bool = True
@@ -130,7 +128,6 @@ class VOConfig:
             )
         object.__setattr__(self, "dynamic_classes", tuple(self.dynamic_classes))
         _range("box_margin_px", self.box_margin_px, 0.0, 200.0)
-        _range("box_margin_share", self.box_margin_share, 0.0, 1.0)
         _range("max_l2_distance", self.max_l2_distance, 0.0, 2.0, low_open=True)
         _range("max_hamming_distance", self.max_hamming_distance, 1, 512)
         _range("ratio_test", self.ratio_test, 0.0, 1.0, high_open=True)

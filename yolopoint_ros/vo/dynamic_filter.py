@@ -22,21 +22,16 @@ def dynamic_box_mask(boxes: np.ndarray, class_names: Sequence[str], dynamic_clas
     return mask
 
 
-def keypoints_in_boxes(keypoints_px: np.ndarray, boxes: np.ndarray, margin_px: float,
-                       margin_share: float = 0.0) -> np.ndarray:
-    """Bool per keypoint (N×2 u, v): inside at least one box grown as keypoints_in_each_box grows it."""
-    return keypoints_in_each_box(keypoints_px, boxes, margin_px, margin_share).any(axis=1)
+def keypoints_in_boxes(keypoints_px: np.ndarray, boxes: np.ndarray, margin_px: float) -> np.ndarray:
+    """Bool per keypoint (N×2 u, v): inside at least one box grown by margin_px on every side (edges count)."""
+    return keypoints_in_each_box(keypoints_px, boxes, margin_px).any(axis=1)
 
 
-def keypoints_in_each_box(keypoints_px: np.ndarray, boxes: np.ndarray, margin_px: float,
-                          margin_share: float = 0.0) -> np.ndarray:
-    """N×M bool: keypoint n (u, v) is inside box m grown by margin_px plus margin_share of the box's width on the
-    left and right and of its height at the top and bottom (edges count)."""
+def keypoints_in_each_box(keypoints_px: np.ndarray, boxes: np.ndarray, margin_px: float) -> np.ndarray:
+    """N×M bool: keypoint n (u, v) is inside box m grown by margin_px on every side (edges count)."""
     if len(boxes) == 0 or len(keypoints_px) == 0:
         return np.zeros((len(keypoints_px), len(boxes)), bool)
     u = keypoints_px[:, 0:1]
     v = keypoints_px[:, 1:2]
     x_min, y_min, x_max, y_max = (boxes[None, :, i] for i in range(4))
-    grow_u = margin_px + margin_share * (x_max - x_min)
-    grow_v = margin_px + margin_share * (y_max - y_min)
-    return (u >= x_min - grow_u) & (u <= x_max + grow_u) & (v >= y_min - grow_v) & (v <= y_max + grow_v)
+    return (u >= x_min - margin_px) & (u <= x_max + margin_px) & (v >= y_min - margin_px) & (v <= y_max + margin_px)

@@ -76,6 +76,10 @@ class _StaticBoxes:
     track_ids_prev: np.ndarray
 
 
+# The motion prior check predicts from the last this many good steps (their medoid translation's step).
+PRIOR_STEPS = 3
+
+
 class VisualOdometry:
     """Visual odometry, as in the YOLOPoint paper: no bundle adjustment, no loop closure. Stereo is frame to
     frame; mono tracks the points it triangulated (MonoMap), so its scale holds from one initialisation on.
@@ -101,7 +105,7 @@ class VisualOdometry:
         """Forget the trajectory and the tracked keypoints: the next frame becomes the new origin."""
         self._T_world_cam = np.eye(4)
         self._last_good_step = np.eye(4)
-        self._motion_known = False  # _last_good_step is an estimated step (not the first frame's identity)
+        self._good_steps: list[np.ndarray] = []  # the last PRIOR_STEPS good steps, oldest first
         self._previous_stamp_s: float | None = None
         self._max_step_change_m = np.inf  # this frame's bound of the motion prior check
         self._previous: _Tracked | None = None
@@ -194,7 +198,7 @@ class VisualOdometry:
 
         if state in (TrackingState.OK, TrackingState.WEAK):
             self._last_good_step = step
-            self._motion_known = True
+            self._good_steps = [*self._good_steps[1 - PRIOR_STEPS:], step]
         self._previous_stamp_s = frame.stamp_s
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
@@ -259,8 +263,8 @@ class VisualOdometry:
             right = detected[1] if len(detected) > 1 else None
             return _Filtered(left, right, left.subset(np.zeros(len(left), bool)), left_boxes, box_is_dynamic, left,
                              right)
-        margin, share = self.config.box_margin_px, self.config.box_margin_share
-        drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin, share)
+        margin = self.config.box_margin_px
+        drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right = None
         carry_over = len(detected) > 1 and source == "model" and not self.config.stereo_right_boxes
         if carry_over:
@@ -268,7 +272,7 @@ class VisualOdometry:
             right = detected[1]
         elif len(detected) > 1:
             right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
-            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin, share)
+            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
             right = detected[1].subset(~drop_right)
         left, dynamic = detected[0].subset(~drop_left), detected[0].subset(drop_left)
         stereo_left = detected[0].subset(np.concatenate([np.flatnonzero(~drop_left), np.flatnonzero(drop_left)])) \
@@ -350,7 +354,7 @@ class VisualOdometry:
             # moving with the camera), whose points lie off the prediction, so the step is estimated again from the
             # prediction on the correspondences that fit it. A step with min_inliers inliers is trusted as it is.
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
-                                    self._last_good_step)
+                                    self._prediction())
             if estimate is not None and self._implausible(estimate.T_prev_cam):  # refined back onto the object
                 estimate = None
         inliers = no_inliers if estimate is None else used[estimate.inliers]
@@ -363,14 +367,23 @@ class VisualOdometry:
         """How far (m) this frame's step may lie from the constant-velocity prediction: max_acceleration_mps2·dt²
         (inf: the check is off, no step was estimated yet, or the stamps do not advance)."""
         a_max = self.config.max_acceleration_mps2
-        if a_max == 0 or not self._motion_known or self._previous_stamp_s is None:
+        if a_max == 0 or not self._good_steps or self._previous_stamp_s is None:
             return np.inf
         dt = stamp_s - self._previous_stamp_s
         return a_max * dt * dt if dt > 0 else np.inf
 
+    def _prediction(self) -> np.ndarray:
+        """The motion prior check's constant-velocity prediction: of the last PRIOR_STEPS good steps, the one whose
+        translation is nearest the others' (one wrong step, trusted for its inliers, does not become the prior)."""
+        translations = np.array([step[:3, 3] for step in self._good_steps])
+        spread = np.linalg.norm(translations[:, None] - translations[None], axis=2).sum(axis=1)
+        return self._good_steps[int(np.argmin(spread))]
+
     def _implausible(self, T_prev_cam: np.ndarray) -> bool:
         """The step's translation is farther from the constant-velocity prediction than the platform can move."""
-        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._last_good_step[:3, 3]) > self._max_step_change_m)
+        if not np.isfinite(self._max_step_change_m):
+            return False
+        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction()[:3, 3]) > self._max_step_change_m)
 
     def _pool(self, temporal: Matches) -> tuple[Features, np.ndarray, np.ndarray]:
         """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
@@ -400,7 +413,7 @@ class VisualOdometry:
             self.camera, T_prev_cam, points_prev[has_points], points_cur[has_points]) <= self.config.pnp_reprojection_px
         dynamic_boxes = np.flatnonzero(filtered.dynamic_box_mask)
         in_box = keypoints_in_each_box(filtered.dynamic.keypoints_px, filtered.boxes[dynamic_boxes],
-                                       self.config.box_margin_px, self.config.box_margin_share)
+                                       self.config.box_margin_px)
         static = static_boxes(in_box, tested, fitting)
         static_box = np.zeros(len(filtered.boxes), bool)
         static_box[dynamic_boxes[static]] = True
