@@ -21,7 +21,7 @@ from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
 
 FRAMES = 5  # `highway` seed 2 (a development seed), 10 Hz
-A_MAX = 100.0  # m/s²: 1 m per step at 10 Hz, the measured setting
+A_MAX = VOConfig().max_acceleration_mps2  # the default: 1.3 m per step at 10 Hz
 ALL_WEAK = 100000  # min_inliers above any frame's inlier count: every step is WEAK, as on the missed van's frames
 
 
@@ -56,7 +56,7 @@ def length(T: np.ndarray) -> float:
 
 @pytest.fixture(scope="module")
 def weak_off(frontend, highway) -> list[FrameResult]:
-    return run(frontend, highway, frames(highway), min_inliers=ALL_WEAK)
+    return run(frontend, highway, frames(highway), min_inliers=ALL_WEAK, max_acceleration_mps2=0.0)
 
 
 def test_a_weak_step_the_car_cannot_make_keeps_the_predicted_motion(frontend, highway, weak_off):
@@ -67,7 +67,7 @@ def test_a_weak_step_the_car_cannot_make_keeps_the_predicted_motion(frontend, hi
     assert all(result.state is TrackingState.WEAK for result in on[1:-1])
     prior = np.array([result.T_prev_cam[:3, 3] for result in on[-4:-1]])  # the prediction is one of these
     assert (np.linalg.norm(prior, axis=1) > 2.0).all()
-    # Without the check the repeated images give a standstill; with it the step stays within 1 m of the prediction.
+    # Without the check the repeated images give a standstill; with it the step stays within 1.3 m of the prediction.
     assert length(weak_off[-1].T_prev_cam) < 0.05
     assert on[-1].state in (TrackingState.WEAK, TrackingState.LOST)
     assert np.linalg.norm(prior - on[-1].T_prev_cam[:3, 3], axis=1).min() <= A_MAX * 0.1 ** 2 + 1e-6
@@ -79,6 +79,6 @@ def test_a_step_with_min_inliers_inliers_is_trusted(frontend, highway):
 
 
 def test_the_bound_grows_with_the_frame_interval(frontend, highway, weak_off):
-    # Frames 1 s apart: the bound is 100 m, so the standstill after ~2.4 m per second is possible and kept.
+    # Frames 1 s apart: the bound is 130 m, so the standstill after ~2.4 m per second is possible and kept.
     slow = run(frontend, highway, frames(highway, time_scale=10.0), min_inliers=ALL_WEAK, max_acceleration_mps2=A_MAX)
     assert np.array_equal(slow[-1].T_prev_cam, weak_off[-1].T_prev_cam)

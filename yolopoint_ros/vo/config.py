@@ -62,13 +62,15 @@ class VOConfig:
     pnp_reprojection_px: float = 1.0
     pnp_iterations: int = 200
     pnp_confidence: float = 0.999
-    # Stereo: the motion prior check, 0 = off. A WEAK PnP step (fewer than min_inliers inliers) whose translation lies
+    # Stereo: the motion prior check (0 = off). A WEAK PnP step (fewer than min_inliers inliers) whose translation lies
     # farther than max_acceleration_mps2·dt² (dt: the frame interval from the stamps) from the constant-velocity
     # prediction (of the last 3 good steps, the one with the medoid translation) is one the platform cannot make,
     # most likely fitted to a moving object the boxes missed: the step is refined from the prediction on the
     # correspondences that fit it instead, and the frame is LOST with the constant-velocity guess when fewer than
-    # lost_inliers do or the refinement leaves the bound. [0, 1e4] m/s² (docs/experiments.md, "Missed vehicles").
-    max_acceleration_mps2: float = 0.0
+    # lost_inliers do or the refinement leaves the bound. [0, 1e4] m/s². 130 (1.3 m per step at 10 Hz): above the
+    # synthetic `urban` ego's largest jump (0.59 m between steps), far below a missed van's ~2.5 m; better or level on
+    # every development seed and README seed 0 (docs/experiments.md, "Missed vehicles").
+    max_acceleration_mps2: float = 130.0
     # Refine the RANSAC pose with cv2.solvePnPRefineLM on its inliers.
     pnp_refine: bool = True
     # Fewer inliers than this gives state WEAK (pose kept, covariance inflated), >= 6.
