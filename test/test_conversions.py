@@ -210,6 +210,19 @@ def test_camera_from_info_refuses_unusable_calibrations():
         camera_from_info(left)
 
 
+@pytest.mark.parametrize(("row", "col", "offset"), [(0, 2, 3.5), (1, 2, 1.0), (0, 0, 2.0)])
+def test_camera_from_info_refuses_a_pair_not_rectified_to_one_plane(row, col, offset):
+    left, right = stereo_infos()
+    P_right = np.array(right.p).reshape(3, 4)
+    P_right[row, col] += offset  # a right cx (disparities offset), cy (rows misaligned) or fx of its own
+    right.p = P_right.reshape(-1).tolist()
+    with pytest.raises(InputError, match="not rectified to one image plane.*CALIB_ZERO_DISPARITY"):
+        camera_from_info(left, right)
+    P_right[row, col] -= offset - 0.004  # the last digits of a P written with fewer of them
+    right.p = P_right.reshape(-1).tolist()
+    assert camera_from_info(left, right).baseline_m == pytest.approx(0.537, rel=1e-4)
+
+
 def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
     axis = axis / np.linalg.norm(axis)
     K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])

@@ -16,6 +16,8 @@ FISHEYE_MODEL = "equidistant"
 # Undistortion iterates to a fixed point; cv2.undistortPoints' default stops after 5 iterations, which leaves up to
 # 0.1-0.3 px at the corners of a wide-angle lens (k1 = -0.3), a disparity error of metres at 30 m. This converges.
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9)
+# A rectified pair shares fx, fy, cx and cy; P matrices written with fewer digits may differ in the last ones.
+RECTIFIED_INTRINSICS_TOLERANCE_PX = 0.01
 
 
 @dataclass(frozen=True)
@@ -95,12 +97,22 @@ class Camera:
 
     @staticmethod
     def from_projections(P_left: np.ndarray, P_right: np.ndarray | None, width: int, height: int) -> Camera:
-        """From 3×4 rectified projections (calib.txt, CameraInfo.p); baseline = (P_left[0,3] - P_right[0,3]) / fx."""
+        """From 3×4 rectified projections (calib.txt, CameraInfo.p); baseline = (P_left[0,3] - P_right[0,3]) / fx.
+
+        Raises InputError when the right projection's fx, fy, cx or cy differ from the left's: disparities would
+        then be offset (by the cx difference) or the rows misaligned, and every depth wrong.
+        """
         P_left = np.asarray(P_left, dtype=float).reshape(3, 4)
         fx = P_left[0, 0]
         baseline = 0.0
         if P_right is not None:
             P_right = np.asarray(P_right, dtype=float).reshape(3, 4)
+            left_intrinsics, right_intrinsics = P_left[[0, 1, 0, 1], [0, 1, 2, 2]], P_right[[0, 1, 0, 1], [0, 1, 2, 2]]
+            if not np.allclose(left_intrinsics, right_intrinsics, rtol=0.0, atol=RECTIFIED_INTRINSICS_TOLERANCE_PX):
+                raise InputError(f"the right projection's fx, fy, cx, cy = {right_intrinsics.tolist()} differ from the "
+                                 f"left's {left_intrinsics.tolist()}: the pair is not rectified to one image plane; "
+                                 "rectify it with zero disparity at infinity (cv2.stereoRectify with "
+                                 "CALIB_ZERO_DISPARITY, as ROS's camera_calibration does) and give both P matrices")
             if fx != 0:
                 baseline = (P_left[0, 3] - P_right[0, 3]) / fx
         return Camera(fx, P_left[1, 1], P_left[0, 2], P_left[1, 2], int(width), int(height), float(baseline))
