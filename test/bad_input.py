@@ -177,6 +177,8 @@ CASES: tuple[Case, ...] = (
          "{coco_truncated}/annotations/instances_train2017.json:1:"),
     Case("yolopoint_train", "bad value", "joint {out}/run --images {images} --points {points} --steps 1 "
          "--class-balance 2", "--class-balance 2.0: a power in [0, 1]"),
+    Case("yolopoint_train", "non-finite value", "joint {out}/run --images {images} --points {points} --steps 1 "
+         "--w-obj nan", "--w-obj nan: a finite loss weight"),
     # yolopoint_demo: its first step's refusal is its own
     Case("yolopoint_demo", "file for a folder", "--out {out}/a_file --frames 2 --offline", "{out}/a_file"),
     # vo_node: the params file, the weights, a bad value of each parameter kind (ROS arguments)

@@ -19,7 +19,7 @@ from yolopoint_ros.tools.yolopoint_train import main
 from yolopoint_ros.train.datasets import FolderSource, PairDataset, Sample, collate, mosaic, read_yolo_labels
 from yolopoint_ros.train.export import ExportConfig, adapted_heatmap
 from yolopoint_ros.train.homographies import sample_homography, valid_mask, warp_image
-from yolopoint_ros.train.losses import object_loss
+from yolopoint_ros.train.losses import DescriptorLossConfig, object_loss
 from yolopoint_ros.train.shapes import PRIMITIVES, ShapesDataset, render_shapes
 from yolopoint_ros.train.trainer import JointTask, ShapesTask, TrainConfig, Trainer
 
@@ -396,3 +396,16 @@ def test_the_class_weights_are_built_once_and_weigh_the_loss_as_the_weights_them
     assert first["cls"].item() == second["cls"].item() == expected["cls"].item()  # to the last digit
     assert first["total"].item() == second["total"].item()
     assert first["cls"].item() != unweighted["cls"].item()  # the weights do weigh the loss
+
+
+@pytest.mark.parametrize(("settings", "flag"), [
+    ({"desc_weight": -1.0}, "--w-desc"),
+    ({"obj_weight": float("inf")}, "--w-obj"),
+    ({"descriptor": DescriptorLossConfig(negative_margin=1.0)}, "--positive-margin"),
+    ({"descriptor": DescriptorLossConfig(positive_margin=float("nan"))}, "--negative-margin"),
+])
+def test_the_joint_loss_refuses_unusable_weights_and_margins(settings, flag):
+    with pytest.raises(ConfigError, match=flag):
+        JointTask(**settings)
+    assert JointTask(desc_weight=0.0, obj_weight=0.0).obj_weight == 0.0  # 0 leaves a loss out: allowed
+

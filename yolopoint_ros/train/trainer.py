@@ -104,6 +104,13 @@ class JointTask:
     class_weight_tensor: torch.Tensor | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        for flag, weight in (("--w-desc", self.desc_weight), ("--w-obj", self.obj_weight)):
+            if not (math.isfinite(weight) and weight >= 0.0):
+                raise ConfigError(f"{flag} {weight}: a finite loss weight, 0 or more (0 leaves that loss out)")
+        m_p, m_n = self.descriptor.positive_margin, self.descriptor.negative_margin
+        if not (math.isfinite(m_p) and math.isfinite(m_n) and -1.0 <= m_n < m_p <= 1.0):
+            raise ConfigError(f"--positive-margin {m_p} and --negative-margin {m_n}: margins on the dot product of "
+                              "unit descriptors, -1 <= m_n < m_p <= 1 (SuperPoint: 1 and 0.2)")
         if self.class_weights is not None:  # built once, moved to the model's device at the first step
             self.class_weight_tensor = torch.tensor(self.class_weights)
 
