@@ -15,7 +15,7 @@ from yolopoint_ros.vo.motion import (
     step_covariance,
     transform_from_rvec,
 )
-from yolopoint_ros.vo.stereo import stereo_candidates, triangulate_rectified
+from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, triangulate_rectified
 from yolopoint_ros.vo.two_view import (
     initialize_two_view,
     moved_motion,
@@ -69,6 +69,48 @@ def test_stereo_candidates_enforce_rows_and_disparity_range():
     right = np.array([[90.0, 50.9], [90.0, 51.2], [99.0, 50.0], [40.0, 50.0], [50.0, 50.0], [101.0, 50.0]])
     index_left, index_right = stereo_candidates(left, right, config)
     assert index_left.tolist() == [0, 0] and sorted(index_right.tolist()) == [0, 4]
+
+
+def reference_disparities(left: np.ndarray, right: np.ndarray, keypoints_left: np.ndarray,
+                          keypoints_right: np.ndarray, r: int, s: int) -> np.ndarray:
+    """refine_disparities' definition, one pair and one offset at a time (NaN: invalid)."""
+    disparities = []
+    for (u_l, v), (u_r, _) in zip(np.rint(keypoints_left).astype(int), np.rint(keypoints_right).astype(int),
+                                  strict=True):
+        if v - r < 0 or v + r >= left.shape[0] or u_l - r < 0 or u_l + r >= left.shape[1] or u_r - s - r < 0 \
+                or u_r + s + r >= left.shape[1]:
+            disparities.append(np.nan)
+            continue
+        patch = left[v - r:v + r + 1, u_l - r:u_l + r + 1].astype(np.float64)
+        costs = [np.abs(patch - patch.mean() - (window - window.mean())).sum() for window in
+                 (right[v - r:v + r + 1, u_r + k - r:u_r + k + r + 1].astype(np.float64) for k in range(-s, s + 1))]
+        best = int(np.argmin(costs))
+        if best in (0, 2 * s):
+            disparities.append(np.nan)
+            continue
+        curvature = costs[best - 1] - 2 * costs[best] + costs[best + 1]
+        delta = 0.5 * (costs[best - 1] - costs[best + 1]) / curvature if curvature > 0 else 0.0
+        disparities.append(u_l - (u_r + best - s + np.clip(delta, -0.5, 0.5)))
+    return np.array(disparities)
+
+
+def test_refine_disparities_follows_its_definition_and_finds_a_known_shift():
+    rng = np.random.default_rng(3)
+    left = cv2.GaussianBlur(rng.integers(0, 256, (120, 400), dtype=np.uint8), (5, 5), 1.5)
+    shift = 17.4  # px: the right image is the left one moved left by this disparity
+    right = cv2.warpAffine(left, np.float32([[1, 0, -shift], [0, 1, 0]]), (400, 120), flags=cv2.INTER_LINEAR)
+    keypoints_left = np.column_stack([rng.uniform(-5, 405, 300), rng.uniform(-5, 125, 300)]).astype(np.float32)
+    # matched to within a pixel or so
+    keypoints_right = keypoints_left - np.column_stack([shift + rng.uniform(-1.4, 1.4, 300), np.zeros(300)])
+
+    disparity, valid = refine_disparities(left, right, keypoints_left, keypoints_right, 5, 2)
+
+    expected = reference_disparities(left, right, keypoints_left, keypoints_right, 5, 2)
+    np.testing.assert_array_equal(valid, np.isfinite(expected))
+    np.testing.assert_allclose(disparity[valid], expected[valid], atol=1e-4)
+    assert valid.sum() > 150  # measured 201 of 300 (the rest leave the image)
+    errors = np.abs(disparity[valid] - shift)
+    assert np.median(errors) < 0.2 and errors.max() < 1.0  # measured 0.08 and 0.62 px
 
 
 def test_pnp_recovers_known_motion_despite_outliers_and_pixel_noise():

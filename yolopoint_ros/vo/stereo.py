@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.vo.config import VOConfig
@@ -54,15 +55,23 @@ def refine_disparities(left_gray: np.ndarray, right_gray: np.ndarray, keypoints_
     if not valid.any():
         return disparity, valid
     u_left, v, u_right = u_left[valid], v[valid], u_right[valid]
+    size = (2 * r + 1) ** 2
     steps = np.arange(-r, r + 1)
     offsets = np.arange(-s, s + 1)
-    rows = v[:, None, None] + steps[None, :, None]
-    left_patches = left_gray[rows, u_left[:, None, None] + steps[None, None, :]].astype(np.float32)
-    right_cols = u_right[:, None, None, None] + offsets[None, :, None, None] + steps[None, None, None, :]
-    right_patches = right_gray[rows[:, None], right_cols].astype(np.float32)
-    left_patches -= left_patches.mean(axis=(1, 2), keepdims=True)
-    right_patches -= right_patches.mean(axis=(2, 3), keepdims=True)
-    costs = np.abs(left_patches[:, None] - right_patches).sum(axis=(2, 3))
+    rows = (v[:, None, None] + steps[None, :, None]) * width
+    left_pixels = np.take(left_gray.ravel(), rows + (u_left[:, None, None] + steps))
+    # The right patches of all offsets are windows of one (2r+1)×(2r+1+2s) strip per pair: a third of the pixels
+    # to gather. The patch means are exact integer sums / size in float64, as numpy's float32 mean computes them.
+    strips = np.take(right_gray.ravel(), rows + (u_right[:, None, None] + np.arange(-s - r, s + r + 1)))
+    column_sums = np.cumsum(strips.sum(axis=1, dtype=np.int64), axis=1)
+    window_sums = column_sums[:, 2 * r:] - np.pad(column_sums[:, :-2 * r - 1], ((0, 0), (1, 0)))
+    left_patches = left_pixels.astype(np.float32)
+    left_patches -= (left_pixels.sum(axis=(1, 2), dtype=np.int64) / size).astype(np.float32)[:, None, None]
+    windows = sliding_window_view(strips, 2 * r + 1, axis=2).transpose(0, 2, 1, 3)  # pair, offset, row, column
+    right_patches = np.ascontiguousarray(windows, dtype=np.float32)
+    right_patches -= (window_sums / size).astype(np.float32)[:, :, None, None]
+    right_patches -= left_patches[:, None]  # in place: |right - left| is |left - right| exactly
+    costs = np.abs(right_patches, out=right_patches).sum(axis=(2, 3))
     best = np.argmin(costs, axis=1)
     interior = (best > 0) & (best < len(offsets) - 1)
     index = np.arange(len(best))
