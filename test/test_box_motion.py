@@ -13,7 +13,9 @@ from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.box_motion import stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
+from yolopoint_ros.vo.matching import match_features
 from yolopoint_ros.vo.odometry import VisualOdometry
+from yolopoint_ros.vo.stereo import stereo_candidates, stereo_matches
 from yolopoint_ros.vo.types import FrameResult, TrackingState
 
 FRAMES = 8  # `urban` seed 3 (a development seed): parked cars on both sides and a moving car ahead from frame 0
@@ -117,6 +119,29 @@ def test_the_stereo_error_sees_a_motion_along_the_line_of_sight(urban):
     step = np.eye(4)
     step[2, 3] = 50.0
     assert np.isinf(stereo_reprojection_errors_px(camera, step, points, points)).all()
+
+
+def test_one_stereo_matching_gives_the_static_and_the_dynamic_keypoints_their_own_matchings(urban, frontend):
+    """stereo_matches, as the check uses it (static left keypoints among the right ones outside the right image's
+    dynamic boxes, dynamic left keypoints among all right ones), on a real frame pair: exactly the matches of
+    matching each subset on its own, as the stereo step did before it matched once."""
+    config = VOConfig()
+    frame = kitti_frame(urban, 2)
+    left, right = frontend.detect([frame.left, frame.right])
+    boxes = labels_to_boxes([label for label in urban.labels(2) if label.class_name in DEFAULT_DYNAMIC_CLASSES])
+    dynamic = keypoints_in_boxes(left.keypoints_px, boxes, MARGIN_PX)
+    right_static = ~keypoints_in_boxes(right.keypoints_px, boxes, MARGIN_PX)
+    assert dynamic.any() and not right_static.all()
+    groups = [(~dynamic, right_static), (dynamic, np.ones(len(right), bool))]
+
+    for (left_mask, right_mask), matches in zip(groups, stereo_matches(left, right, config, groups), strict=True):
+        a, b = left.subset(left_mask), right.subset(right_mask)
+        alone = match_features(a, b, config.max_l2_distance, config.max_hamming_distance, config.ratio_test,
+                               stereo_candidates(a.keypoints_px, b.keypoints_px, config))
+        assert len(alone) > 100  # measured 339 static (of 477 and 514 keypoints), 232 dynamic (of 338 and 804)
+        np.testing.assert_array_equal(matches.index_a, np.flatnonzero(left_mask)[alone.index_a])
+        np.testing.assert_array_equal(matches.index_b, np.flatnonzero(right_mask)[alone.index_b])
+        np.testing.assert_array_equal(matches.distances, alone.distances)
 
 
 def iou(box: np.ndarray, label) -> float:

@@ -26,7 +26,7 @@ from yolopoint_ros.vo.motion import (
     step_covariance,
     unknown_scale_covariance,
 )
-from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, triangulate_rectified
+from yolopoint_ros.vo.stereo import refine_disparities, stereo_matches, triangulate_rectified
 from yolopoint_ros.vo.tracks import TrackIdAssigner
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
 
@@ -55,12 +55,12 @@ class _Dynamic:
 @dataclass(frozen=True)
 class _Filtered:
     left: Features
-    right: Features | None
     dynamic: Features  # the left keypoints the filter removed
     boxes: np.ndarray
     dynamic_box_mask: np.ndarray
-    stereo_left: Features  # what the stereo matching sees: `left`, or `left` then `dynamic` (carry-over mode)
-    right_all: Features | None  # the right image's keypoints before the filter
+    right: Features | None  # the right image's keypoints before the filter
+    right_static: np.ndarray | None  # bool per right keypoint: one that `left`'s stereo matching sees
+    carry_over: bool  # `left`'s stereo matching sees `dynamic` too (no right boxes)
 
 
 @dataclass(frozen=True)
@@ -136,9 +136,9 @@ class VisualOdometry:
         # Matching and geometry work in the rectified camera; the result keeps the image's own pixels.
         left = self._rectified(filtered.left, 0)
         points_cam = np.full((len(left), 3), np.nan)
+        dynamic_points = np.full((len(filtered.dynamic), 3), np.nan)
         if stereo:
-            points_cam = self._triangulate(self._rectified(filtered.stereo_left, 0),
-                                           self._rectified(filtered.right, 1), frame)[:len(left)]
+            points_cam, dynamic_points = self._stereo_points(filtered, frame)
         temporal = Matches.empty()
         if self._previous is not None:
             temporal = self._match(self._previous.features, left)
@@ -158,13 +158,9 @@ class VisualOdometry:
         timings["pose"] = _elapsed_ms(start)
 
         features, dynamic, box_is_dynamic = filtered.left, filtered.dynamic, filtered.dynamic_box_mask
-        dynamic_points = np.full((len(dynamic), 3), np.nan)
         num_matches = len(temporal)
         if stereo and self.config.box_motion_check:
             start = time.perf_counter()
-            assert filtered.right_all is not None
-            dynamic_points = self._triangulate(self._rectified(dynamic, 0), self._rectified(filtered.right_all, 1),
-                                               frame)
             found = self._static_boxes(filtered, dynamic_points, temporal, step) if state is TrackingState.OK \
                 else None
             if found is not None and found.rejoin.any():
@@ -233,8 +229,9 @@ class VisualOdometry:
         too, so the right image's object keypoints pair with their own partners, then are dropped with them.
         """
         source = self.config.box_source
+        right = detected[1] if len(detected) > 1 else None
         left_boxes = detected[0].boxes
-        right_boxes = detected[1].boxes if len(detected) > 1 else None
+        right_boxes = None if right is None else right.boxes
         class_names: tuple[str, ...] = tuple(self.frontend.class_names)
         if source == "gt":
             # The labels are image_0's (KITTI's and kitti_synth's), and they mask the right image unmoved: there an
@@ -250,25 +247,20 @@ class VisualOdometry:
         box_is_dynamic = dynamic_box_mask(left_boxes, class_names, self.config.dynamic_classes)
         if source == "none":
             left = detected[0]
-            right = detected[1] if len(detected) > 1 else None
-            return _Filtered(left, right, left.subset(np.zeros(len(left), bool)), left_boxes, box_is_dynamic, left,
-                             right)
+            return _Filtered(left, left.subset(np.zeros(len(left), bool)), left_boxes, box_is_dynamic, right,
+                             None if right is None else np.ones(len(right), bool), False)
         margin = self.config.box_margin_px
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
-        right = None
-        carry_over = len(detected) > 1 and source == "model" and not self.config.stereo_right_boxes
+        right_static = None
+        carry_over = right is not None and source == "model" and not self.config.stereo_right_boxes
         if carry_over:
             drop_left |= self._carried_over(detected[0], drop_left)
-            right = detected[1]
-        elif len(detected) > 1:
+            right_static = np.ones(len(right), bool)
+        elif right is not None:
             right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
-            drop_right = keypoints_in_boxes(detected[1].keypoints_px, right_boxes[right_dynamic], margin)
-            right = detected[1].subset(~drop_right)
-        left, dynamic = detected[0].subset(~drop_left), detected[0].subset(drop_left)
-        stereo_left = detected[0].subset(np.concatenate([np.flatnonzero(~drop_left), np.flatnonzero(drop_left)])) \
-            if carry_over else left
-        return _Filtered(left, right, dynamic, left_boxes, box_is_dynamic, stereo_left,
-                         detected[1] if len(detected) > 1 else None)
+            right_static = ~keypoints_in_boxes(right.keypoints_px, right_boxes[right_dynamic], margin)
+        return _Filtered(detected[0].subset(~drop_left), detected[0].subset(drop_left), left_boxes, box_is_dynamic,
+                         right, right_static, carry_over)
 
     def _carried_over(self, left: Features, in_boxes: np.ndarray) -> np.ndarray:
         """Bool per left keypoint outside the boxes: it matches (mutual NN among the pairs within
@@ -297,18 +289,33 @@ class VisualOdometry:
         return match_features(features_a, features_b, config.max_l2_distance, config.max_hamming_distance,
                               config.ratio_test, candidates)
 
-    def _triangulate(self, left: Features, right: Features, frame: Frame) -> np.ndarray:
-        """N×3 points (previous-frame coordinates for the next step) of the left keypoints, NaN rows
-        without a usable stereo match."""
+    def _stereo_points(self, filtered: _Filtered, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """The stereo points (NaN rows: none) of the static left keypoints, matched among the right keypoints outside
+        the right image's dynamic boxes (with the dynamic ones in carry-over mode), and, for the box motion check,
+        of the dynamic left keypoints, matched among all right keypoints (else all NaN)."""
+        assert filtered.right is not None and filtered.right_static is not None
+        left = filtered.left.joined(filtered.dynamic)
+        is_static = np.arange(len(left)) < len(filtered.left)
+        groups = [(np.ones(len(left), bool) if filtered.carry_over else is_static, filtered.right_static)]
+        if self.config.box_motion_check:
+            groups.append((~is_static, np.ones(len(filtered.right), bool)))
+        points = self._triangulate(self._rectified(left, 0), self._rectified(filtered.right, 1), frame, groups)
+        dynamic_points = points[1] if self.config.box_motion_check else np.full((len(filtered.dynamic), 3), np.nan)
+        return points[0][:len(filtered.left)], dynamic_points
+
+    def _triangulate(self, left: Features, right: Features, frame: Frame,
+                     groups: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        """Per group (bool masks over the left and the right keypoints): N×3 points (previous-frame coordinates for
+        the next step) of its left keypoints, each matched (mutual NN) among the group's right keypoints only; NaN
+        rows without a usable stereo match (stereo_matches); the sub-pixel disparities are found in one pass."""
         config = self.config
-        points_cam = np.full((len(left), 3), np.nan)
-        if len(left) == 0 or len(right) == 0:
-            return points_cam
-        pairs = self._match(left, right, stereo_candidates(left.keypoints_px, right.keypoints_px, config))
-        keypoints_left = left.keypoints_px[pairs.index_a]
-        keypoints_right = right.keypoints_px[pairs.index_b]
+        pairs = stereo_matches(left, right, config, groups)
+        index_left, index_right = (np.concatenate([getattr(p, side) for p in pairs]) for side in ("index_a", "index_b"))
+        group_of = np.repeat(np.arange(len(groups)), [len(p) for p in pairs])
+        keypoints_left = left.keypoints_px[index_left]
+        keypoints_right = right.keypoints_px[index_right]
         disparity = (keypoints_left[:, 0] - keypoints_right[:, 0]).astype(np.float64)
-        usable = np.ones(len(pairs), bool)
+        usable = np.ones(len(index_left), bool)
         if config.stereo_patch_radius_px > 0 and self.camera.is_rectified:  # patches need rectified images
             disparity, usable = refine_disparities(_gray(frame.left), _gray(frame.right), keypoints_left,
                                                    keypoints_right, config.stereo_patch_radius_px,
@@ -316,8 +323,11 @@ class VisualOdometry:
         usable &= disparity >= config.min_disparity_px
         points = triangulate_rectified(self.camera, keypoints_left[usable], disparity[usable])
         near = points[:, 2] <= config.max_depth_m
-        points_cam[pairs.index_a[usable][near]] = points[near]
-        return points_cam
+        index_left, group_of = index_left[usable][near], group_of[usable][near]
+        points_cam = [np.full((len(left), 3), np.nan) for _ in groups]
+        for group, points_of_group in enumerate(points_cam):
+            points_of_group[index_left[group_of == group]] = points[near][group_of == group]
+        return [points_of_group[left_mask] for points_of_group, (left_mask, _) in zip(points_cam, groups, strict=True)]
 
     def _points_of(self, temporal: Matches) -> np.ndarray:
         """The previous frame's point (NaN: none) of each temporal match."""
@@ -348,7 +358,8 @@ class VisualOdometry:
         """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
         the previous static ones this frame's static keypoints did not match, then the previous dynamic ones."""
         assert self._previous is not None and self._previous_dynamic is not None
-        unmatched = np.setdiff1d(np.arange(len(self._previous.features)), temporal.index_a)
+        unmatched = np.ones(len(self._previous.features), bool)
+        unmatched[temporal.index_a] = False
         dynamic = self._previous_dynamic
         return (self._previous.features.subset(unmatched).joined(dynamic.features),
                 np.concatenate([self._previous.points_cam[unmatched], dynamic.points_cam]),

@@ -6,7 +6,9 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from yolopoint_ros.camera import Camera
+from yolopoint_ros.features.base import Features
 from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.matching import Matches, mutual_nearest_pairs, pair_distances
 
 
 def stereo_candidates(keypoints_left_px: np.ndarray, keypoints_right_px: np.ndarray,
@@ -23,6 +25,28 @@ def stereo_candidates(keypoints_left_px: np.ndarray, keypoints_right_px: np.ndar
     disparity = keypoints_left_px[index_left, 0] - keypoints_right_px[index_right, 0]
     keep = (disparity >= config.min_disparity_px) & (disparity <= config.max_disparity_px)
     return index_left[keep], index_right[keep]
+
+
+def stereo_matches(left: Features, right: Features, config: VOConfig,
+                   groups: list[tuple[np.ndarray, np.ndarray]]) -> list[Matches]:
+    """Per group (bool masks over the left and the right keypoints): the mutual-NN stereo matches (indices into
+    `left` and `right`) of its left keypoints among its right keypoints, the pairs allowed by stereo_candidates.
+
+    Each group gets what matching its subsets alone would give (the same candidates, in the same order), but the
+    candidates and their descriptor distances are found once for all groups (the static keypoints and, for the
+    box motion check, the dynamic ones)."""
+    candidates = stereo_candidates(left.keypoints_px, right.keypoints_px, config)
+    distances = pair_distances(left, right, *candidates)
+    max_distance = config.max_hamming_distance if left.binary else config.max_l2_distance
+    matches = []
+    for left_mask, right_mask in groups:
+        kept = left_mask[candidates[0]] & right_mask[candidates[1]]
+        rank_left, rank_right = np.cumsum(left_mask) - 1, np.cumsum(right_mask) - 1
+        pairs = mutual_nearest_pairs(rank_left[candidates[0][kept]], rank_right[candidates[1][kept]],
+                                     distances[kept], max_distance, config.ratio_test)
+        matches.append(Matches(np.flatnonzero(left_mask)[pairs.index_a], np.flatnonzero(right_mask)[pairs.index_b],
+                               pairs.distances))
+    return matches
 
 
 def triangulate_rectified(camera: Camera, keypoints_left_px: np.ndarray, disparity_px: np.ndarray) -> np.ndarray:
