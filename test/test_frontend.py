@@ -7,7 +7,7 @@ import torch
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.postprocess import sample_descriptors
-from yolopoint_ros.features.preprocess import preprocess
+from yolopoint_ros.features.preprocess import preprocess, preprocess_batch
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
 from yolopoint_ros.features.yolopoint_config import WEIGHT_SETTINGS, YoloPointConfig
 from yolopoint_ros.model import build_model, save_checkpoint
@@ -93,6 +93,19 @@ def test_mono_equals_its_grey_bgr_copy_and_rgb_is_reordered(frontend):
     from_rgb, _ = preprocess(colour[:, :, ::-1], "rgb8")
     from_bgr, _ = preprocess(colour, "bgr8")
     assert torch.equal(from_rgb, from_bgr)
+
+
+def test_the_input_holds_each_pixel_over_255_in_the_crop_and_zeros_in_the_padding():
+    # 150×170 is no multiple of 32: the crop keeps 128×160 from offset (x 5, y 11), the pad adds 10×22.
+    colour, grey = textured(150, 170, 9), textured(150, 170, 10, channels=1)
+    expected_colour = torch.from_numpy(colour.transpose(2, 0, 1).astype(np.float32) / np.float32(255.0))
+    expected_grey = torch.from_numpy(grey.astype(np.float32)[None] / np.float32(255.0))
+    cropped, _ = preprocess_batch([colour, grey], ["bgr8", "mono8"], "crop")
+    assert torch.equal(cropped[0], expected_colour[:, 11:139, 5:165])
+    assert torch.equal(cropped[1], expected_grey.expand(3, -1, -1)[:, 11:139, 5:165])
+    padded, _ = preprocess_batch([grey, grey], ["mono8", "mono8"], "pad")
+    assert padded.shape == (2, 1, 160, 192) and torch.equal(padded[1, :, :150, :170], expected_grey)
+    assert not padded[:, :, 150:].any() and not padded[:, :, :, 170:].any()
 
 
 def test_a_grey_pair_goes_through_the_network_in_one_channel_with_the_features_of_its_colour_copy(frontend):
