@@ -56,8 +56,8 @@ def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshol
     """
     height, width = valid_hw or heatmap.shape[-2:]
     heatmap = heatmap[:, :height, :width].contiguous()  # the padding never holds nor suppresses a point
-    image, ys, xs = torch.nonzero(heatmap >= detection_threshold if detection_threshold > 0 else heatmap > 0).unbind(1)
-    index = (image * height + ys) * width + xs  # increasing: nonzero runs in memory order
+    index = _flat_nonzero(heatmap >= detection_threshold if detection_threshold > 0 else heatmap > 0)  # increasing
+    image, ys, xs = index // (height * width), index // width % height, index % width
     scores = heatmap.view(-1)[index]
     b = remove_borders
     keep = (ys >= b) & (ys < height - b) & (xs >= b) & (xs < width - b)
@@ -72,6 +72,14 @@ def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshol
         keypoints_px = torch.stack((xs[chosen][order], ys[chosen][order]), dim=1).float()
         results.append((keypoints_px, point_scores))
     return results
+
+
+def _flat_nonzero(mask: torch.Tensor) -> torch.Tensor:
+    """The flat indices of a bool tensor's True elements, increasing. On the CPU numpy's flatnonzero: about three
+    times faster than torch.nonzero for a KITTI pair's heatmaps (bench/README.md)."""
+    if mask.device.type == "cpu":
+        return torch.from_numpy(np.flatnonzero(mask.numpy()))
+    return torch.nonzero(mask.view(-1)).squeeze(1)
 
 
 def refine_keypoints(heatmap: torch.Tensor, keypoints_px: torch.Tensor) -> torch.Tensor:
