@@ -149,13 +149,14 @@ def _settle(index: torch.Tensor, values: torch.Tensor, shape: torch.Size, radius
     padded_w = width + 2 * radius  # a key per pixel of the map padded by the radius: no square wraps a row
     row = index // width
     key = (row + (row // height) * 2 * radius + radius) * padded_w + index % width + radius  # increasing
-    steps = torch.arange(-radius, radius + 1, device=index.device)
-    offsets = (steps[:, None] * padded_w + steps[None, :]).reshape(-1)
-    wanted = key[:, None] + offsets  # count × (2r+1)²: the keys of each point's square
-    position = torch.searchsorted(key, wanted).clamp(max=len(key) - 1)
-    point, slot = torch.nonzero(key[position] == wanted, as_tuple=True)  # pairs (point, a point in its square)
-    other = position[point, slot]
+    # Each row of a point's square is one run of keys, [centre - r, centre + r]: pairs (point, a point in its square).
+    centres = (key[:, None] + torch.arange(-radius, radius + 1, device=index.device) * padded_w).reshape(-1)
+    low = torch.searchsorted(key, centres - radius)
+    counts = torch.searchsorted(key, centres + radius, right=True) - low
     count = len(values)
+    point = torch.arange(count, device=index.device).repeat_interleave(counts.view(count, -1).sum(dim=1))
+    starts = torch.cumsum(counts, 0) - counts
+    other = (low - starts).repeat_interleave(counts) + torch.arange(len(point), device=index.device)
     keep = torch.zeros(count, dtype=torch.bool, device=index.device)
     while True:
         suppressed = torch.zeros(count, dtype=torch.bool, device=index.device).index_put_((point,), keep[other],
