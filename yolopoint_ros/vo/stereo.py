@@ -84,8 +84,9 @@ def refine_disparities(left_gray: np.ndarray, right_gray: np.ndarray, keypoints_
     offsets = np.arange(-s, s + 1)
     rows = (v[:, None, None] + steps[None, :, None]) * width
     left_pixels = np.take(left_gray.ravel(), rows + (u_left[:, None, None] + steps))
-    # The right patches of all offsets are windows of one (2r+1)×(2r+1+2s) strip per pair: a third of the pixels
-    # to gather. The patch means are exact integer sums / size in float64, as numpy's float32 mean computes them.
+    # The right patches of all offsets are windows of one (2r+1)×(2r+1+2s) strip per pair: a quarter of the pixels
+    # to gather at the defaults. The patch means are exact integer sums / size in float64, as numpy's float32 mean
+    # computes them.
     strips = np.take(right_gray.ravel(), rows + (u_right[:, None, None] + np.arange(-s - r, s + r + 1)))
     column_sums = np.cumsum(strips.sum(axis=1, dtype=np.int64), axis=1)
     window_sums = column_sums[:, 2 * r:] - np.pad(column_sums[:, :-2 * r - 1], ((0, 0), (1, 0)))
