@@ -29,6 +29,11 @@ _SEARCH_RADIUS_PX_PER_THRESHOLD = 2.0
 # The two-view motion of a step is taken when it reprojects at least this share of the map points that PnP's
 # pose reprojects (measured on urban seed 0: the ambiguous two-view motions, 2-5 deg off, reach under 0.4).
 _TWO_VIEW_MAP_SUPPORT = 0.5
+# Where the two-view motion and PnP's pose turn more than this apart, the one whose translation keeps the direction
+# of the last step is taken (measured on the development seeds: of the 24 frames where they differ by over 0.4 deg,
+# the one nearer the last step's direction is the better in 22; the wrong two-view motions of urban, 1-2 deg off,
+# turn their translation 15-77 deg away from it, the wrong PnP poses of highway 25-60 deg).
+_DISAGREEMENT_DEG = 0.4
 # A re-initialisation's rotation may differ from the lost frames' steps since its keyframe by this much per frame
 # (measured on urban seed 51: those steps err 0.1-0.4 deg each; a wrong re-initialisation was 6.4 deg off over 3).
 _REINIT_ROTATION_DEG_PER_FRAME = 1.0
@@ -134,6 +139,7 @@ class MonoMap:
         self._tracks = _Tracks.empty(0)
         self._previous: tuple[Features, np.ndarray] | None = None  # the last frame's keypoints and track ids
         self._unseen: _Unseen | None = None
+        self._agreed_direction: np.ndarray | None = None  # T_prev_cam's translation, the last step PnP agreed with
         self._initialized = False
         self._ever_initialized = False
         self._frames = 0
@@ -184,9 +190,25 @@ class MonoMap:
         scene) reprojects few map points, and PnP is kept."""
         pnp = estimate_pnp(points_prev, keypoints_px, self.camera, self.config)
         two_view = self._two_view_step(features, temporal, points_prev, keypoints_px)
-        if two_view is not None and (pnp is None or two_view.num_inliers >= _TWO_VIEW_MAP_SUPPORT * pnp.num_inliers):
-            return two_view, False
-        return pnp, two_view is not None
+        if pnp is None or two_view is None:
+            return (pnp if two_view is None else two_view), False
+        turn = _rotation_deg(pnp.T_prev_cam, two_view.T_prev_cam)
+        if turn <= _DISAGREEMENT_DEG:
+            self._agreed_direction = two_view.T_prev_cam[:3, 3]
+        if two_view.num_inliers < _TWO_VIEW_MAP_SUPPORT * pnp.num_inliers or (
+                turn > _DISAGREEMENT_DEG and self._nearer_agreed_direction(pnp, two_view)):
+            return pnp, True
+        return two_view, False
+
+    def _nearer_agreed_direction(self, pnp: MotionEstimate, two_view: MotionEstimate) -> bool:
+        """Whether PnP's translation is nearer than the two-view motion's to the direction of the last step on
+        which both agreed (a car's direction of travel in its camera changes little over a few frames; the
+        wrong one of the two, an epipolar ambiguity of a one-sided scene or PnP on poor depths, trades its
+        rotation error for a turned translation). Before any agreement: the last step's direction."""
+        reference = self._last_step[:3, 3] if self._agreed_direction is None else self._agreed_direction
+        if not np.any(reference):
+            return False
+        return _angle_deg(reference, pnp.T_prev_cam[:3, 3]) < _angle_deg(reference, two_view.T_prev_cam[:3, 3])
 
     def _refined_pose(self, T_map_cur: np.ndarray, tracks: _Tracks, inliers: np.ndarray, x_cur: np.ndarray,
                       temporal: Matches) -> np.ndarray:
@@ -414,3 +436,9 @@ def _fraction(T: np.ndarray, fraction: float) -> np.ndarray:
 def _rotation_deg(T_a: np.ndarray, T_b: np.ndarray) -> float:
     """The angle between the rotations of two motions, in degrees."""
     return float(np.degrees(np.linalg.norm(rotation_vector(T_a[:3, :3].T @ T_b[:3, :3]))))
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle between two vectors, in degrees."""
+    cosine = float(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
