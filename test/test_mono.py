@@ -1,6 +1,9 @@
 """Mono VO with one scale on short synthetic drives: the scale holds over 60 frames of `urban` and of `highway`
 (full size, the bundled YOLOPoint-N), a standstill or a pure rotation at the start initialises no motion (620×188,
-ORB), and a black frame gives LOST, a re-initialisation and a reported scale restart, never NaN."""
+ORB), a two-view motion that turns the travel away from the last steps' is not taken, and a black frame gives LOST,
+a re-initialisation and a reported scale restart, never NaN."""
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -10,7 +13,8 @@ from yolopoint_ros.data.synth.world import build_world, write_world
 from yolopoint_ros.features.base import Frontend
 from yolopoint_ros.features.classical import OrbFrontend
 from yolopoint_ros.features.factory import make_frontend
-from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.geometry import invert_transform, rotation_vector
+from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
@@ -81,6 +85,23 @@ def test_the_scale_of_mono_steps_holds_at_highway_speed(tmp_path, yolopoint):
                                  step_lengths(highway.poses), first)
     # measured: a spread of 23 % (PnP against the map alone: 76 %, its scale jumping up by 70 % at the end)
     assert (max(ratios) - min(ratios)) / np.median(ratios) < 0.35
+
+
+def test_a_map_supported_two_view_motion_that_turns_the_direction_of_travel_is_not_taken(tmp_path, yolopoint):
+    # The first 58 frames of urban seed 51 (a development seed; its 300-frame world): at frame 55 the frame pair's
+    # two-view motion is 1.08° off and reprojects 29 of the 47 map points that PnP's pose (0.05° off) does, so the
+    # map's support alone takes it; it turns the translation 18° from the last step on which the two agreed,
+    # PnP's 1°, and the step is PnP's (measured: the largest step rotation error 1.08° before, 0.35° now).
+    world = build_world("urban", 51, 300, (1241, 376))
+    frames = 58
+    write_world(dataclasses.replace(world, poses=world.poses[:frames], gains=world.gains[:frames]), tmp_path)
+    sequence = KittiSequence(tmp_path / "sequences" / "00")
+    vo = VisualOdometry(yolopoint, sequence.camera, VOConfig(mode="mono"))
+    results = [vo.process(kitti_frame(sequence, i, stereo=False)) for i in range(frames)]  # as vo_offline
+    assert all(r.state in TRACKED for r in results[5:])
+    errors = [np.degrees(np.linalg.norm(rotation_vector(true[:3, :3].T @ r.T_prev_cam[:3, :3])))
+              for true, r in zip(np.linalg.inv(sequence.poses[:-1]) @ sequence.poses[1:], results[1:], strict=True)]
+    assert max(errors) < 0.5
 
 
 def start_then_drive(start: np.ndarray, frames: int, step_m: float = 0.8) -> np.ndarray:
