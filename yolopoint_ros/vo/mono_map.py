@@ -29,10 +29,11 @@ _SEARCH_RADIUS_PX_PER_THRESHOLD = 2.0
 # The two-view motion of a step is taken when it reprojects at least this share of the map points that PnP's
 # pose reprojects (measured on urban seed 0: the ambiguous two-view motions, 2-5 deg off, reach under 0.4).
 _TWO_VIEW_MAP_SUPPORT = 0.5
-# Where the two-view motion and PnP's pose turn more than this apart, the one whose translation keeps the direction
-# of the last step is taken (measured on the development seeds: of the 24 frames where they differ by over 0.4 deg,
-# the one nearer the last step's direction is the better in 22; the wrong two-view motions of urban, 1-2 deg off,
-# turn their translation 15-77 deg away from it, the wrong PnP poses of highway 25-60 deg).
+# Where the two-view motion and PnP's pose turn more than _DISAGREEMENT_DEG apart, the one whose translation is
+# nearer the last agreed direction of travel is taken (measured on main's runs of the development seeds, urban 0, 3,
+# 7, 51 and highway 2, 5, 52: of the 19 frames where they differ by over 0.4 deg and the map supports the two-view
+# motion, the nearer one is the better in 17; the wrong two-view motions of urban s51 and s63, 1-2 deg off, turn
+# their translation 15-77 deg away, the wrong PnP poses of highway 25-60 deg).
 _DISAGREEMENT_DEG = 0.4
 # A re-initialisation's rotation may differ from the lost frames' steps since its keyframe by this much per frame
 # (measured on urban seed 51: those steps err 0.1-0.4 deg each; a wrong re-initialisation was 6.4 deg off over 3).
@@ -184,10 +185,11 @@ class MonoMap:
                        keypoints_px: np.ndarray) -> tuple[MotionEstimate | None, bool]:
         """The step from the previous frame: PnP against the map points (N×3 in the previous camera frame, seen
         at keypoints_px), or the two-view motion of the last two frames where their parallax fixes it and the map
-        agrees with it; and whether the frame pair had a motion that the map rejected (an ambiguous pair). On a
+        agrees with it; and whether the frame pair had a motion that was not taken (an ambiguous pair). On a
         fast forward motion the parallax of the frame pair fixes the motion better than the map's short-baseline
         depths do; a motion that fits the matches but not the depths (an epipolar ambiguity on a one-sided
-        scene) reprojects few map points, and PnP is kept."""
+        scene) reprojects few map points, and PnP is kept; so it is where the two turn apart and PnP keeps the
+        direction of travel better (_nearer_agreed_direction)."""
         pnp = estimate_pnp(points_prev, keypoints_px, self.camera, self.config)
         two_view = self._two_view_step(features, temporal, points_prev, keypoints_px)
         if pnp is None or two_view is None:
