@@ -56,8 +56,8 @@ def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshol
     """
     height, width = valid_hw or heatmap.shape[-2:]
     heatmap = heatmap[:, :height, :width].contiguous()  # the padding never holds nor suppresses a point
-    image, ys, xs = torch.nonzero(heatmap >= detection_threshold if detection_threshold > 0 else heatmap > 0).unbind(1)
-    index = (image * height + ys) * width + xs  # increasing: nonzero runs in memory order
+    index = _flat_nonzero(heatmap >= detection_threshold if detection_threshold > 0 else heatmap > 0)  # increasing
+    image, ys, xs = index // (height * width), index // width % height, index % width
     scores = heatmap.view(-1)[index]
     b = remove_borders
     keep = (ys >= b) & (ys < height - b) & (xs >= b) & (xs < width - b)
@@ -72,6 +72,14 @@ def extract_keypoints(heatmap: torch.Tensor, nms_radius: int, detection_threshol
         keypoints_px = torch.stack((xs[chosen][order], ys[chosen][order]), dim=1).float()
         results.append((keypoints_px, point_scores))
     return results
+
+
+def _flat_nonzero(mask: torch.Tensor) -> torch.Tensor:
+    """The flat indices of a bool tensor's True elements, increasing. On the CPU numpy's flatnonzero: about three
+    times faster than torch.nonzero for a KITTI pair's heatmaps (bench/README.md)."""
+    if mask.device.type == "cpu":
+        return torch.from_numpy(np.flatnonzero(mask.numpy()))
+    return torch.nonzero(mask.view(-1)).squeeze(1)
 
 
 def refine_keypoints(heatmap: torch.Tensor, keypoints_px: torch.Tensor) -> torch.Tensor:
@@ -141,13 +149,14 @@ def _settle(index: torch.Tensor, values: torch.Tensor, shape: torch.Size, radius
     padded_w = width + 2 * radius  # a key per pixel of the map padded by the radius: no square wraps a row
     row = index // width
     key = (row + (row // height) * 2 * radius + radius) * padded_w + index % width + radius  # increasing
-    steps = torch.arange(-radius, radius + 1, device=index.device)
-    offsets = (steps[:, None] * padded_w + steps[None, :]).reshape(-1)
-    wanted = key[:, None] + offsets  # count × (2r+1)²: the keys of each point's square
-    position = torch.searchsorted(key, wanted).clamp(max=len(key) - 1)
-    point, slot = torch.nonzero(key[position] == wanted, as_tuple=True)  # pairs (point, a point in its square)
-    other = position[point, slot]
+    # Each row of a point's square is one run of keys, [centre - r, centre + r]: pairs (point, a point in its square).
+    centres = (key[:, None] + torch.arange(-radius, radius + 1, device=index.device) * padded_w).reshape(-1)
+    low = torch.searchsorted(key, centres - radius)
+    counts = torch.searchsorted(key, centres + radius, right=True) - low
     count = len(values)
+    point = torch.arange(count, device=index.device).repeat_interleave(counts.view(count, -1).sum(dim=1))
+    starts = torch.cumsum(counts, 0) - counts
+    other = (low - starts).repeat_interleave(counts) + torch.arange(len(point), device=index.device)
     keep = torch.zeros(count, dtype=torch.bool, device=index.device)
     while True:
         suppressed = torch.zeros(count, dtype=torch.bool, device=index.device).index_put_((point,), keep[other],

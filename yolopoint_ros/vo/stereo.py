@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from yolopoint_ros.camera import Camera
+from yolopoint_ros.features.base import Features
 from yolopoint_ros.vo.config import VOConfig
+from yolopoint_ros.vo.matching import Matches, mutual_nearest_pairs, pair_distances
 
 
 def stereo_candidates(keypoints_left_px: np.ndarray, keypoints_right_px: np.ndarray,
@@ -22,6 +25,28 @@ def stereo_candidates(keypoints_left_px: np.ndarray, keypoints_right_px: np.ndar
     disparity = keypoints_left_px[index_left, 0] - keypoints_right_px[index_right, 0]
     keep = (disparity >= config.min_disparity_px) & (disparity <= config.max_disparity_px)
     return index_left[keep], index_right[keep]
+
+
+def stereo_matches(left: Features, right: Features, config: VOConfig,
+                   groups: list[tuple[np.ndarray, np.ndarray]]) -> list[Matches]:
+    """Per group (bool masks over the left and the right keypoints): the mutual-NN stereo matches (indices into
+    `left` and `right`) of its left keypoints among its right keypoints, the pairs allowed by stereo_candidates.
+
+    Each group gets what matching its subsets alone would give (the same candidates, in the same order), but the
+    candidates and their descriptor distances are found once for all groups (the static keypoints and, for the
+    box motion check, the dynamic ones)."""
+    candidates = stereo_candidates(left.keypoints_px, right.keypoints_px, config)
+    distances = pair_distances(left, right, *candidates)
+    max_distance = config.max_hamming_distance if left.binary else config.max_l2_distance
+    matches = []
+    for left_mask, right_mask in groups:
+        kept = left_mask[candidates[0]] & right_mask[candidates[1]]
+        rank_left, rank_right = np.cumsum(left_mask) - 1, np.cumsum(right_mask) - 1
+        pairs = mutual_nearest_pairs(rank_left[candidates[0][kept]], rank_right[candidates[1][kept]],
+                                     distances[kept], max_distance, config.ratio_test)
+        matches.append(Matches(np.flatnonzero(left_mask)[pairs.index_a], np.flatnonzero(right_mask)[pairs.index_b],
+                               pairs.distances))
+    return matches
 
 
 def triangulate_rectified(camera: Camera, keypoints_left_px: np.ndarray, disparity_px: np.ndarray) -> np.ndarray:
@@ -54,15 +79,24 @@ def refine_disparities(left_gray: np.ndarray, right_gray: np.ndarray, keypoints_
     if not valid.any():
         return disparity, valid
     u_left, v, u_right = u_left[valid], v[valid], u_right[valid]
+    size = (2 * r + 1) ** 2
     steps = np.arange(-r, r + 1)
     offsets = np.arange(-s, s + 1)
-    rows = v[:, None, None] + steps[None, :, None]
-    left_patches = left_gray[rows, u_left[:, None, None] + steps[None, None, :]].astype(np.float32)
-    right_cols = u_right[:, None, None, None] + offsets[None, :, None, None] + steps[None, None, None, :]
-    right_patches = right_gray[rows[:, None], right_cols].astype(np.float32)
-    left_patches -= left_patches.mean(axis=(1, 2), keepdims=True)
-    right_patches -= right_patches.mean(axis=(2, 3), keepdims=True)
-    costs = np.abs(left_patches[:, None] - right_patches).sum(axis=(2, 3))
+    rows = (v[:, None, None] + steps[None, :, None]) * width
+    left_pixels = np.take(left_gray.ravel(), rows + (u_left[:, None, None] + steps))
+    # The right patches of all offsets are windows of one (2r+1)×(2r+1+2s) strip per pair: a quarter of the pixels
+    # to gather at the defaults. The patch means are exact integer sums / size in float64, as numpy's float32 mean
+    # computes them.
+    strips = np.take(right_gray.ravel(), rows + (u_right[:, None, None] + np.arange(-s - r, s + r + 1)))
+    column_sums = np.cumsum(strips.sum(axis=1, dtype=np.int64), axis=1)
+    window_sums = column_sums[:, 2 * r:] - np.pad(column_sums[:, :-2 * r - 1], ((0, 0), (1, 0)))
+    left_patches = left_pixels.astype(np.float32)
+    left_patches -= (left_pixels.sum(axis=(1, 2), dtype=np.int64) / size).astype(np.float32)[:, None, None]
+    windows = sliding_window_view(strips, 2 * r + 1, axis=2).transpose(0, 2, 1, 3)  # pair, offset, row, column
+    right_patches = np.ascontiguousarray(windows, dtype=np.float32)
+    right_patches -= (window_sums / size).astype(np.float32)[:, :, None, None]
+    right_patches -= left_patches[:, None]  # in place: |right - left| is |left - right| exactly
+    costs = np.abs(right_patches, out=right_patches).sum(axis=(2, 3))
     best = np.argmin(costs, axis=1)
     interior = (best > 0) & (best < len(offsets) - 1)
     index = np.arange(len(best))
