@@ -62,6 +62,15 @@ class VOConfig:
     pnp_reprojection_px: float = 1.0
     pnp_iterations: int = 200
     pnp_confidence: float = 0.999
+    # Stereo: the motion prior check (0 = off). A WEAK PnP step (fewer than min_inliers inliers) whose translation lies
+    # farther than max_acceleration_mps2·dt² (dt: the frame interval from the stamps) from the constant-velocity
+    # prediction (of the last 3 good steps, the one with the medoid translation) is one the platform cannot make,
+    # most likely fitted to a moving object the boxes missed: the step is refined from the prediction on the
+    # correspondences that fit it instead, and the frame is LOST with the constant-velocity guess when fewer than
+    # lost_inliers do or the refinement leaves the bound. [0, 1e4] m/s². 130 (1.3 m per step at 10 Hz): above the
+    # synthetic `urban` ego's largest jump (0.59 m between steps), far below a missed van's ~2.5 m; better or level on
+    # every development seed and README seed 0 (docs/experiments.md, "Missed vehicles").
+    max_acceleration_mps2: float = 130.0
     # Refine the RANSAC pose with cv2.solvePnPRefineLM on its inliers.
     pnp_refine: bool = True
     # Fewer inliers than this gives state WEAK (pose kept, covariance inflated), >= 6.
@@ -131,6 +140,7 @@ class VOConfig:
         _range("stereo_patch_radius_px", self.stereo_patch_radius_px, 0, 15)
         _range("stereo_search_radius_px", self.stereo_search_radius_px, 1, 10)
         _range("pnp_reprojection_px", self.pnp_reprojection_px, 0.0, 50.0, low_open=True)
+        _range("max_acceleration_mps2", self.max_acceleration_mps2, 0.0, 1.0e4)
         _range("pnp_iterations", self.pnp_iterations, 10, 100000)
         _range("pnp_confidence", self.pnp_confidence, 0.0, 1.0, low_open=True, high_open=True)
         _range("min_inliers", self.min_inliers, 6, 100000)

@@ -76,6 +76,10 @@ class _StaticBoxes:
     track_ids_prev: np.ndarray
 
 
+# The motion prior check predicts from the last this many good steps (their medoid translation's step).
+PRIOR_STEPS = 3
+
+
 class VisualOdometry:
     """Visual odometry, as in the YOLOPoint paper: no bundle adjustment, no loop closure. Stereo is frame to
     frame; mono tracks the points it triangulated (MonoMap), so its scale holds from one initialisation on.
@@ -101,6 +105,9 @@ class VisualOdometry:
         """Forget the trajectory and the tracked keypoints: the next frame becomes the new origin."""
         self._T_world_cam = np.eye(4)
         self._last_good_step = np.eye(4)
+        self._good_steps: list[np.ndarray] = []  # the last PRIOR_STEPS good steps, oldest first
+        self._previous_stamp_s: float | None = None
+        self._max_step_change_m = np.inf  # this frame's bound of the motion prior check
         self._previous: _Tracked | None = None
         self._previous_dynamic: _Dynamic | None = None
         if self._mono is not None:
@@ -153,6 +160,7 @@ class VisualOdometry:
             track_ids, scale_restarted = mono.track_ids, mono.scale_restarted
         else:
             points_prev = self._points_of(temporal)
+            self._max_step_change_m = self._step_change_bound(frame.stamp_s)
             state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, points_prev, temporal.index_b)
             scale_restarted = False
         timings["pose"] = _elapsed_ms(start)
@@ -186,6 +194,8 @@ class VisualOdometry:
 
         if state in (TrackingState.OK, TrackingState.WEAK):
             self._last_good_step = step
+            self._good_steps = [*self._good_steps[1 - PRIOR_STEPS:], step]
+        self._previous_stamp_s = frame.stamp_s
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
         self._previous_dynamic = _Dynamic(dynamic, dynamic_points)
@@ -348,11 +358,42 @@ class VisualOdometry:
         if has_depth.sum() >= config.lost_inliers:
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
                                     initial_T_prev_cam)
+        if estimate is not None and initial_T_prev_cam is None and estimate.num_inliers < config.min_inliers \
+                and self._implausible(estimate.T_prev_cam):
+            # A weak step the platform cannot make: most likely fitted to a moving object the boxes missed (a van
+            # moving with the camera), whose points lie off the prediction, so the step is estimated again from the
+            # prediction on the correspondences that fit it. A step with min_inliers inliers is trusted as it is.
+            estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
+                                    self._prediction())
+            if estimate is not None and self._implausible(estimate.T_prev_cam):  # refined back onto the object
+                estimate = None
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
             return TrackingState.LOST, self._lost_guess(), inliers
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
         return state, estimate.T_prev_cam, inliers
+
+    def _step_change_bound(self, stamp_s: float) -> float:
+        """How far (m) this frame's step may lie from the constant-velocity prediction: max_acceleration_mps2·dt²
+        (inf: the check is off, no step was estimated yet, or the stamps do not advance)."""
+        a_max = self.config.max_acceleration_mps2
+        if a_max == 0 or not self._good_steps or self._previous_stamp_s is None:
+            return np.inf
+        dt = stamp_s - self._previous_stamp_s
+        return a_max * dt * dt if dt > 0 else np.inf
+
+    def _prediction(self) -> np.ndarray:
+        """The motion prior check's constant-velocity prediction: of the last PRIOR_STEPS good steps, the one whose
+        translation is nearest the others' (one wrong step, trusted for its inliers, does not become the prior)."""
+        translations = np.array([step[:3, 3] for step in self._good_steps])
+        spread = np.linalg.norm(translations[:, None] - translations[None], axis=2).sum(axis=1)
+        return self._good_steps[int(np.argmin(spread))]
+
+    def _implausible(self, T_prev_cam: np.ndarray) -> bool:
+        """The step's translation is farther from the constant-velocity prediction than the platform can move."""
+        if not np.isfinite(self._max_step_change_m):
+            return False
+        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction()[:3, 3]) > self._max_step_change_m)
 
     def _pool(self, temporal: Matches) -> tuple[Features, np.ndarray, np.ndarray]:
         """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
