@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-box-motion-check", action="store_true",
                         help="stereo: drop the keypoints of every dynamic box, also of those whose keypoints fit the "
                              "camera's motion (parked cars), as before box_motion_check")
+    parser.add_argument("--no-motion-prior", action="store_true",
+                        help="stereo: keep every WEAK step as PnP gives it, also one far from the constant-velocity "
+                             "prediction (max_acceleration_mps2 0), as before the motion prior check")
     parser.add_argument("--scale", choices=SCALE_SOURCES, default="map",
                         help="mono scale: map (fixed at initialisation, first baseline of length 1), or step "
                              "lengths from the ground-truth poses (the paper's protocol)")
@@ -71,6 +74,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "map points and scale restarts (mono)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return parser
+
+
+def _checks(config: VOConfig) -> str:
+    """The stereo checks' settings, as the summary line states them."""
+    if config.mode != "stereo":
+        return "stereo checks n/a"
+    prior = f"{config.max_acceleration_mps2:g} m/s²" if config.max_acceleration_mps2 > 0 else "off"
+    return f"box motion check {'on' if config.box_motion_check else 'off'}, motion prior {prior}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -102,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features,
                              parse_settings(args.yolopoint))
     config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale,
-                      box_motion_check=not args.no_box_motion_check)
+                      box_motion_check=not args.no_box_motion_check,
+                      **({"max_acceleration_mps2": 0.0} if args.no_motion_prior else {}))
     vo = VisualOdometry(frontend, sequence.camera, config)
     scale = {"stereo": "stereo baseline (metric)", "gt": "ground-truth step lengths",
              "map": "the map's, fixed at initialisation (first baseline 1, no metric scale)"}[vo.scale_source]
@@ -110,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
                 if frontend_name == "yolopoint" else "")
     print(f"vo_offline: frontend {frontend_name}{' (default)' if args.frontend is None else ''}, "
           f"weights {args.weights or ('bundled' if frontend_name == 'yolopoint' else '-')}, {settings}"
-          f"mode {args.mode}, boxes {args.boxes}, scale source: {scale}, "
+          f"mode {args.mode}, boxes {args.boxes}, scale source: {scale}, {_checks(config)}, "
           f"sequence {sequence.path} ({len(sequence)} frames)")
 
     results = []
