@@ -104,10 +104,8 @@ class VisualOdometry:
     def reset(self) -> None:
         """Forget the trajectory and the tracked keypoints: the next frame becomes the new origin."""
         self._T_world_cam = np.eye(4)
-        self._last_good_step = np.eye(4)
-        self._good_steps: list[np.ndarray] = []  # the last PRIOR_STEPS good steps, oldest first
+        self._good_steps: list[np.ndarray] = []  # the last PRIOR_STEPS good (OK or WEAK) steps, oldest first
         self._previous_stamp_s: float | None = None
-        self._max_step_change_m = np.inf  # this frame's bound of the motion prior check
         self._previous: _Tracked | None = None
         self._previous_dynamic: _Dynamic | None = None
         if self._mono is not None:
@@ -160,8 +158,8 @@ class VisualOdometry:
             track_ids, scale_restarted = mono.track_ids, mono.scale_restarted
         else:
             points_prev = self._points_of(temporal)
-            self._max_step_change_m = self._step_change_bound(frame.stamp_s)
-            state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, points_prev, temporal.index_b)
+            state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, points_prev, temporal.index_b,
+                                                                max_step_change_m=self._step_change_bound(frame.stamp_s))
             scale_restarted = False
         timings["pose"] = _elapsed_ms(start)
 
@@ -193,7 +191,6 @@ class VisualOdometry:
             inlier_mask[inlier_keypoints] = True
 
         if state in (TrackingState.OK, TrackingState.WEAK):
-            self._last_good_step = step
             self._good_steps = [*self._good_steps[1 - PRIOR_STEPS:], step]
         self._previous_stamp_s = frame.stamp_s
         self._T_world_cam = self._T_world_cam @ step
@@ -344,10 +341,12 @@ class VisualOdometry:
         return np.zeros((0, 3)) if self._previous is None else self._previous.points_cam[temporal.index_a]
 
     def _estimate_step(self, keypoints_px: np.ndarray, points_prev: np.ndarray, index_cur: np.ndarray,
-                       initial_T_prev_cam: np.ndarray | None = None) -> tuple[TrackingState, np.ndarray, np.ndarray]:
+                       initial_T_prev_cam: np.ndarray | None = None, max_step_change_m: float = np.inf,
+                       ) -> tuple[TrackingState, np.ndarray, np.ndarray]:
         """(state, T_prev_cam, the indices of the keypoints that are the estimate's inliers) of this stereo frame
         from its correspondences: the previous frame's points (NaN rows: none) seen at keypoints_px[index_cur],
-        by PnP RANSAC, or refined from initial_T_prev_cam; a LOST step is the configured guess."""
+        by PnP RANSAC, or refined from initial_T_prev_cam; a LOST step is the configured guess. A RANSAC step that
+        is WEAK and lies farther than max_step_change_m from the prediction goes through the motion prior check."""
         no_inliers = np.zeros(0, np.int64)
         if self._previous is None:
             return TrackingState.INITIALIZING, np.eye(4), no_inliers
@@ -359,13 +358,14 @@ class VisualOdometry:
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
                                     initial_T_prev_cam)
         if estimate is not None and initial_T_prev_cam is None and estimate.num_inliers < config.min_inliers \
-                and self._implausible(estimate.T_prev_cam):
+                and self._implausible(estimate.T_prev_cam, max_step_change_m):
             # A weak step the platform cannot make: most likely fitted to a moving object the boxes missed (a van
             # moving with the camera), whose points lie off the prediction, so the step is estimated again from the
             # prediction on the correspondences that fit it. A step with min_inliers inliers is trusted as it is.
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
                                     self._prediction())
-            if estimate is not None and self._implausible(estimate.T_prev_cam):  # refined back onto the object
+            # refined back onto the object: no step to trust
+            if estimate is not None and self._implausible(estimate.T_prev_cam, max_step_change_m):
                 estimate = None
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
@@ -389,11 +389,11 @@ class VisualOdometry:
         spread = np.linalg.norm(translations[:, None] - translations[None], axis=2).sum(axis=1)
         return self._good_steps[int(np.argmin(spread))]
 
-    def _implausible(self, T_prev_cam: np.ndarray) -> bool:
+    def _implausible(self, T_prev_cam: np.ndarray, max_step_change_m: float) -> bool:
         """The step's translation is farther from the constant-velocity prediction than the platform can move."""
-        if not np.isfinite(self._max_step_change_m):
+        if not np.isfinite(max_step_change_m):
             return False
-        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction()[:3, 3]) > self._max_step_change_m)
+        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction()[:3, 3]) > max_step_change_m)
 
     def _pool(self, temporal: Matches) -> tuple[Features, np.ndarray, np.ndarray]:
         """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
@@ -451,7 +451,8 @@ class VisualOdometry:
         return mono.state, step, mono.inliers, points_cam
 
     def _lost_guess(self) -> np.ndarray:
-        return (self._last_good_step if self.config.lost_motion == "constant_velocity" else np.eye(4)).copy()
+        constant_velocity = self.config.lost_motion == "constant_velocity" and self._good_steps
+        return (self._good_steps[-1] if constant_velocity else np.eye(4)).copy()
 
     def _check_step_length(self, gt_step_length_m: float | None) -> None:
         """Mono with scale_source 'gt' needs the ground-truth length of every step."""
