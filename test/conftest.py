@@ -1,4 +1,5 @@
-"""Shared test set-up: DDS on loopback with a per-run domain id, a throw-away weights cache, 2 torch threads."""
+"""Shared test set-up: DDS on loopback with a per-run domain id, a throw-away weights cache, 2 torch threads; the
+bundled YOLOPoint-N frontend for the tests on real frames."""
 
 import atexit
 import os
@@ -26,3 +27,12 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def bundled_frontend():
+    """The bundled YOLOPoint-N frontend on the CPU, as `vo_offline` and the node build it by default."""
+    from yolopoint_ros.features.factory import make_frontend
+
+    return make_frontend("yolopoint", device="cpu")
+

@@ -4,11 +4,10 @@ trustworthy first pose (WEAK, LOST) is filtered as without the check."""
 
 import numpy as np
 import pytest
+from synthetic_world import render
 
 from yolopoint_ros.classes import DEFAULT_DYNAMIC_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence, labels_to_boxes
-from yolopoint_ros.features.factory import make_frontend
-from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.box_motion import stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
@@ -24,29 +23,22 @@ MARGIN_PX = VOConfig().box_margin_px
 
 @pytest.fixture(scope="module")
 def urban(tmp_path_factory) -> KittiSequence:
-    root = tmp_path_factory.mktemp("urban")
-    assert kitti_synth.main([str(root), "--frames", str(FRAMES), "--seed", "3", "--scenario", "urban"]) == 0
-    return KittiSequence(root / "sequences" / "00")
+    return render(tmp_path_factory.mktemp("urban"), "urban", 3, FRAMES)
 
 
-@pytest.fixture(scope="module")
-def frontend():
-    return make_frontend("yolopoint", device="cpu")
-
-
-def run(urban: KittiSequence, frontend, **config) -> list[FrameResult]:
-    vo = VisualOdometry(frontend, urban.camera, VOConfig(**{"box_source": "gt", **config}))
+def run(urban: KittiSequence, bundled_frontend, **config) -> list[FrameResult]:
+    vo = VisualOdometry(bundled_frontend, urban.camera, VOConfig(**{"box_source": "gt", **config}))
     return [vo.process(kitti_frame(urban, i)) for i in range(len(urban))]
 
 
 @pytest.fixture(scope="module")
-def without_check(urban, frontend) -> list[FrameResult]:
-    return run(urban, frontend, box_motion_check=False)
+def without_check(urban, bundled_frontend) -> list[FrameResult]:
+    return run(urban, bundled_frontend, box_motion_check=False)
 
 
 @pytest.fixture(scope="module")
-def with_check(urban, frontend) -> list[FrameResult]:
-    return run(urban, frontend, box_motion_check=True)
+def with_check(urban, bundled_frontend) -> list[FrameResult]:
+    return run(urban, bundled_frontend, box_motion_check=True)
 
 
 def inside(keypoints_px: np.ndarray, label) -> np.ndarray:
@@ -93,9 +85,10 @@ def test_a_moving_cars_keypoints_are_dropped_with_or_without_the_check(urban, wi
 
 @pytest.mark.parametrize("state, config", [(TrackingState.WEAK, {"min_inliers": 100000}),
                                            (TrackingState.LOST, {"min_inliers": 100000, "lost_inliers": 100000})])
-def test_a_frame_without_a_trustworthy_first_pose_is_filtered_as_without_the_check(urban, frontend, state, config):
-    off = run(urban, frontend, box_motion_check=False, **config)
-    on = run(urban, frontend, box_motion_check=True, **config)
+def test_a_frame_without_a_trustworthy_first_pose_is_filtered_as_without_the_check(urban, bundled_frontend, state,
+                                                                                   config):
+    off = run(urban, bundled_frontend, box_motion_check=False, **config)
+    on = run(urban, bundled_frontend, box_motion_check=True, **config)
     assert all(result.state is state for result in on[1:])
     for a, b in zip(off, on, strict=True):
         np.testing.assert_array_equal(a.T_world_cam, b.T_world_cam)
@@ -121,13 +114,13 @@ def test_the_stereo_error_sees_a_motion_along_the_line_of_sight(urban):
     assert np.isinf(stereo_reprojection_errors_px(camera, step, points, points)).all()
 
 
-def test_one_stereo_matching_gives_the_static_and_the_dynamic_keypoints_their_own_matchings(urban, frontend):
+def test_one_stereo_matching_gives_the_static_and_the_dynamic_keypoints_their_own_matchings(urban, bundled_frontend):
     """stereo_matches, as the check uses it (static left keypoints among the right ones outside the right image's
     dynamic boxes, dynamic left keypoints among all right ones), on a real frame pair: exactly the matches of
     matching each subset on its own, as the stereo step did before it matched once."""
     config = VOConfig()
     frame = kitti_frame(urban, 2)
-    left, right = frontend.detect([frame.left, frame.right])
+    left, right = bundled_frontend.detect([frame.left, frame.right])
     boxes = labels_to_boxes([label for label in urban.labels(2) if label.class_name in DEFAULT_DYNAMIC_CLASSES])
     dynamic = keypoints_in_boxes(left.keypoints_px, boxes, MARGIN_PX)
     right_static = ~keypoints_in_boxes(right.keypoints_px, boxes, MARGIN_PX)
@@ -152,12 +145,12 @@ def iou(box: np.ndarray, label) -> float:
     return w * h / union
 
 
-def test_with_the_carry_over_the_model_boxes_found_static_are_parked_vehicles(urban, frontend):
+def test_with_the_carry_over_the_model_boxes_found_static_are_parked_vehicles(urban, bundled_frontend):
     """stereo_right_boxes false: the right image has no boxes, the left image's dynamic keypoints are carried over."""
-    results = run(urban, frontend, box_motion_check=True, stereo_right_boxes=False, box_source="model")
+    results = run(urban, bundled_frontend, box_motion_check=True, stereo_right_boxes=False, box_source="model")
     found = 0
     for i, result in enumerate(results):
-        of_dynamic_class = dynamic_box_mask(result.boxes, frontend.class_names, DEFAULT_DYNAMIC_CLASSES)
+        of_dynamic_class = dynamic_box_mask(result.boxes, bundled_frontend.class_names, DEFAULT_DYNAMIC_CLASSES)
         for box in result.boxes[of_dynamic_class & ~result.dynamic_box_mask]:  # found static
             labels = urban.labels(i)
             assert max((iou(box, label) for label in labels if not label.moving), default=0.0) >= 0.5

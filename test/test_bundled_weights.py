@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synthetic_world import render
 
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
@@ -14,7 +15,7 @@ from yolopoint_ros.eval.trajectory_metrics import frame_to_frame_errors, rmse
 from yolopoint_ros.features.factory import DEFAULT_FRONTEND, make_frontend
 from yolopoint_ros.model import load_checkpoint
 from yolopoint_ros.model.weights import BUNDLED_WEIGHTS, resolve_weights
-from yolopoint_ros.tools import kitti_synth, vo_offline
+from yolopoint_ros.tools import vo_offline
 
 HELD_OUT_FRAMES = 6
 MIN_CAR_HEIGHT_PX = 25  # detection_eval's --min-height: smaller boxes are not scored
@@ -48,10 +49,7 @@ def test_empty_weights_mean_the_bundled_model_of_the_default_frontend():
 @pytest.fixture(scope="module")
 def held_out(tmp_path_factory) -> Path:
     """Seed 0 of `alongside` (a truck passes, cars park): training used seeds 101-108 only."""
-    root = tmp_path_factory.mktemp("held_out")
-    assert kitti_synth.main([str(root), "--frames", str(HELD_OUT_FRAMES), "--seed", "0",
-                             "--scenario", "alongside"]) == 0
-    return root / "sequences" / "00"
+    return render(tmp_path_factory.mktemp("held_out"), "alongside", 0, HELD_OUT_FRAMES).path
 
 
 def test_on_held_out_frames_it_finds_the_cars_and_enough_keypoints(held_out):
@@ -78,9 +76,7 @@ def test_vo_offline_runs_the_bundled_model_by_default(held_out, tmp_path, capsys
 
 
 def test_on_a_held_out_highway_it_beats_orb(tmp_path):
-    assert kitti_synth.main([str(tmp_path), "--frames", str(HIGHWAY_FRAMES), "--seed", "45",
-                             "--scenario", "highway"]) == 0
-    sequence = tmp_path / "sequences" / "00"
+    sequence = render(tmp_path, "highway", 45, HIGHWAY_FRAMES).path
     gt = read_poses(tmp_path / "poses" / "00.txt")
     step_error_m = {}
     for frontend in ("yolopoint", "orb"):

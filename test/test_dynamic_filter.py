@@ -3,11 +3,10 @@ stereo pair without the right image's boxes is masked by carrying dynamic keypoi
 
 import numpy as np
 import pytest
+from synthetic_world import render
 
 from yolopoint_ros.classes import DEFAULT_DYNAMIC_CLASSES, KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
-from yolopoint_ros.features.factory import make_frontend
-from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
@@ -64,16 +63,13 @@ def test_no_boxes_or_no_keypoints():
 @pytest.fixture(scope="module")
 def alongside(tmp_path_factory) -> KittiSequence:
     """`alongside` seed 0 with exact depth: a truck beside the camera (cut by the left border), one ahead, cars."""
-    root = tmp_path_factory.mktemp("alongside")
-    assert kitti_synth.main([str(root), "--frames", str(ALONGSIDE_FRAMES), "--seed", "0", "--scenario", "alongside",
-                             "--depth"]) == 0
-    return KittiSequence(root / "sequences" / "00")
+    return render(tmp_path_factory.mktemp("alongside"), "alongside", 0, ALONGSIDE_FRAMES, "--depth")
 
 
 @pytest.fixture(scope="module")
-def alongside_run(alongside) -> list[FrameResult]:
+def alongside_run(alongside, bundled_frontend) -> list[FrameResult]:
     """The stereo VO with the right image through the keypoint part of the network only."""
-    vo = VisualOdometry(make_frontend("yolopoint", device="cpu"), alongside.camera, VOConfig(stereo_right_boxes=False))
+    vo = VisualOdometry(bundled_frontend, alongside.camera, VOConfig(stereo_right_boxes=False))
     return [vo.process(kitti_frame(alongside, i)) for i in range(len(alongside))]
 
 

@@ -11,10 +11,9 @@ import dataclasses
 
 import numpy as np
 import pytest
+from synthetic_world import render
 
 from yolopoint_ros.data.kitti import KittiSequence
-from yolopoint_ros.features.factory import make_frontend
-from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
@@ -27,14 +26,7 @@ ALL_WEAK = 100000  # min_inliers above any frame's inlier count: every step is W
 
 @pytest.fixture(scope="module")
 def highway(tmp_path_factory) -> KittiSequence:
-    root = tmp_path_factory.mktemp("highway")
-    assert kitti_synth.main([str(root), "--frames", str(FRAMES), "--seed", "2", "--scenario", "highway"]) == 0
-    return KittiSequence(root / "sequences" / "00")
-
-
-@pytest.fixture(scope="module")
-def frontend():
-    return make_frontend("yolopoint", device="cpu")
+    return render(tmp_path_factory.mktemp("highway"), "highway", 2, FRAMES)
 
 
 def frames(highway: KittiSequence, time_scale: float = 1.0) -> list[Frame]:
@@ -45,8 +37,8 @@ def frames(highway: KittiSequence, time_scale: float = 1.0) -> list[Frame]:
     return [dataclasses.replace(f, stamp_s=f.stamp_s * time_scale) for f in [*seen, again]]
 
 
-def run(frontend, highway: KittiSequence, sequence: list[Frame], **config) -> list[FrameResult]:
-    vo = VisualOdometry(frontend, highway.camera, VOConfig(**config))
+def run(bundled_frontend, highway: KittiSequence, sequence: list[Frame], **config) -> list[FrameResult]:
+    vo = VisualOdometry(bundled_frontend, highway.camera, VOConfig(**config))
     return [vo.process(frame) for frame in sequence]
 
 
@@ -55,12 +47,12 @@ def length(T: np.ndarray) -> float:
 
 
 @pytest.fixture(scope="module")
-def weak_off(frontend, highway) -> list[FrameResult]:
-    return run(frontend, highway, frames(highway), min_inliers=ALL_WEAK, max_acceleration_mps2=0.0)
+def weak_off(bundled_frontend, highway) -> list[FrameResult]:
+    return run(bundled_frontend, highway, frames(highway), min_inliers=ALL_WEAK, max_acceleration_mps2=0.0)
 
 
-def test_a_weak_step_the_car_cannot_make_keeps_the_predicted_motion(frontend, highway, weak_off):
-    on = run(frontend, highway, frames(highway), min_inliers=ALL_WEAK, max_acceleration_mps2=A_MAX)
+def test_a_weak_step_the_car_cannot_make_keeps_the_predicted_motion(bundled_frontend, highway, weak_off):
+    on = run(bundled_frontend, highway, frames(highway), min_inliers=ALL_WEAK, max_acceleration_mps2=A_MAX)
     # The real steps (~2.4 m, changing by a few cm) are within the bound: the same poses as without the check.
     for before, after in zip(weak_off[:-1], on[:-1], strict=True):
         assert after.state is before.state and np.array_equal(after.T_prev_cam, before.T_prev_cam)
@@ -73,12 +65,13 @@ def test_a_weak_step_the_car_cannot_make_keeps_the_predicted_motion(frontend, hi
     assert np.linalg.norm(prior - on[-1].T_prev_cam[:3, 3], axis=1).min() <= A_MAX * 0.1 ** 2 + 1e-6
 
 
-def test_a_step_with_min_inliers_inliers_is_trusted(frontend, highway):
-    on = run(frontend, highway, frames(highway), max_acceleration_mps2=A_MAX)
+def test_a_step_with_min_inliers_inliers_is_trusted(bundled_frontend, highway):
+    on = run(bundled_frontend, highway, frames(highway), max_acceleration_mps2=A_MAX)
     assert on[-1].state is TrackingState.OK and length(on[-1].T_prev_cam) < 0.05
 
 
-def test_the_bound_grows_with_the_frame_interval(frontend, highway, weak_off):
+def test_the_bound_grows_with_the_frame_interval(bundled_frontend, highway, weak_off):
     # Frames 1 s apart: the bound is 130 m, so the standstill after ~2.4 m per second is possible and kept.
-    slow = run(frontend, highway, frames(highway, time_scale=10.0), min_inliers=ALL_WEAK, max_acceleration_mps2=A_MAX)
+    slow = run(bundled_frontend, highway, frames(highway, time_scale=10.0), min_inliers=ALL_WEAK,
+               max_acceleration_mps2=A_MAX)
     assert np.array_equal(slow[-1].T_prev_cam, weak_off[-1].T_prev_cam)
