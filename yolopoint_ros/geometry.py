@@ -18,6 +18,13 @@ def invert_transform(T: np.ndarray) -> np.ndarray:
     return inverse
 
 
+def pose_from_projection(P: np.ndarray) -> np.ndarray:
+    """The 4×4 pose T_world_cam of a camera whose normalised 3×4 projection [R|t] maps world points into it."""
+    T_cam_world = np.eye(4)
+    T_cam_world[:3, :] = P
+    return invert_transform(T_cam_world)
+
+
 def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w), w >= 0, of a 3×3 rotation (Shepperd's method: stable near 180°)."""
     R = np.asarray(R, dtype=float)

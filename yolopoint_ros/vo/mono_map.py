@@ -13,7 +13,7 @@ import numpy as np
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.features.base import Features
-from yolopoint_ros.geometry import invert_transform, rotation_vector
+from yolopoint_ros.geometry import invert_transform, pose_from_projection, rotation_vector
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.local_refinement import refine_pose_and_points
 from yolopoint_ros.vo.matching import Matches, match_features, mutual_nearest_pairs, pair_distances
@@ -226,9 +226,7 @@ class MonoMap:
                  (invert_transform(self._T_map_cam)[:3, :], x_prev[inliers])]
         P_cur, _ = refine_pose_and_points(invert_transform(T_map_cur)[:3, :], tracks.points[inliers], x_cur[inliers],
                                           views, self.config.mono_reprojection_px / self.camera.fx)
-        T_cur_map = np.eye(4)
-        T_cur_map[:3, :] = P_cur
-        return invert_transform(T_cur_map)
+        return pose_from_projection(P_cur)
 
     def _two_view_step(self, features: Features, temporal: Matches, points_prev: np.ndarray,
                        keypoints_px: np.ndarray) -> MotionEstimate | None:

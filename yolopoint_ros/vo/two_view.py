@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from yolopoint_ros.camera import Camera
-from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.geometry import pose_from_projection
 from yolopoint_ros.vo.config import VOConfig
 
 _ESSENTIAL_METHODS = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC}
@@ -155,9 +155,7 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
     parallax_deg = float(np.sort(parallax[good])[::-1][min_points - 1])
     if parallax_deg < (config.mono_min_parallax_deg if min_parallax_deg is None else min_parallax_deg):
         return None
-    T_cur_ref = np.eye(4)
-    T_cur_ref[:3, :] = P_cur
-    return TwoViewInit(invert_transform(T_cur_ref), model, int(good.sum()), parallax_deg)
+    return TwoViewInit(pose_from_projection(P_cur), model, int(good.sum()), parallax_deg)
 
 
 def refine_essential_motion(P_cur: np.ndarray, x_ref: np.ndarray, x_cur: np.ndarray, sigma: float,
