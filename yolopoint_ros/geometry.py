@@ -1,5 +1,5 @@
-"""Geometry shared by every layer: 4×4 transforms, rotation <-> quaternion / rotation vector / roll-pitch-yaw,
-slerp, the adjoint, homography warps."""
+"""Geometry shared by every layer: 4×4 transforms, the pose of a 3×4 projection, cross-product matrices, rotation
+<-> quaternion / rotation vector / roll-pitch-yaw, slerp, the adjoint, homography warps."""
 
 from __future__ import annotations
 
@@ -23,6 +23,15 @@ def pose_from_projection(P: np.ndarray) -> np.ndarray:
     T_cam_world = np.eye(4)
     T_cam_world[:3, :] = P
     return invert_transform(T_cam_world)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """The cross-product matrix [v]x (…×3×3) of each 3-vector of v (…×3): [v]x w = v × w."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape + (3,))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
 
 
 def quaternion_xyzw(R: np.ndarray) -> np.ndarray:

@@ -9,6 +9,8 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from yolopoint_ros.geometry import skew
+
 # The cost of an observation behind its camera: that of an error 1000 Cauchy scales long.
 _BEHIND_COST = float(np.log1p(1e6))
 
@@ -62,7 +64,7 @@ def _linearize(R: np.ndarray, t: np.ndarray, X: np.ndarray, x_cur: np.ndarray,
     An observation behind its camera costs as much as a far outlier and adds nothing to the system."""
     in_cam = X @ R.T + t
     residual, d_projection = _projection(in_cam, x_cur)
-    d_pose = np.concatenate([-d_projection @ _cross_matrices(in_cam), d_projection], axis=2)  # N×2×6
+    d_pose = np.concatenate([-d_projection @ skew(in_cam), d_projection], axis=2)  # N×2×6
     observations = [(residual, d_projection @ R, np.ones(len(X), bool), in_cam[:, 2] > 0, d_pose)]
     for P, x in views:
         in_view = np.einsum("nij,nj->ni", P[:, :, :3], X) + P[:, :, 3]
@@ -87,11 +89,3 @@ def _linearize(R: np.ndarray, t: np.ndarray, X: np.ndarray, x_cur: np.ndarray,
             g_c += np.einsum("nki,nk->i", d_pose * weight, residual)
             H_cp += np.einsum("nki,nkj->nij", d_pose * weight, d_point)
     return cost, H_cc, g_c, H_pp, g_p, H_cp
-
-
-def _cross_matrices(v: np.ndarray) -> np.ndarray:
-    """N×3×3: [v_n]x per row of the N×3 v."""
-    out = np.zeros((len(v), 3, 3))
-    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    return out

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from yolopoint_ros.camera import Camera
-from yolopoint_ros.geometry import pose_from_projection
+from yolopoint_ros.geometry import pose_from_projection, skew
 from yolopoint_ros.vo.config import VOConfig
 
 _ESSENTIAL_METHODS = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC}
@@ -201,7 +201,7 @@ def sampson_errors(R: np.ndarray, t: np.ndarray, h_ref: np.ndarray, h_cur: np.nd
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The signed Sampson errors of E = [t]x R for the N×3 homogeneous normalised matches h_ref -> h_cur, and
     their N×5 Jacobian with respect to moved_motion's delta at 0."""
-    E = _skew(t) @ R
+    E = skew(t) @ R
     line_cur, line_ref = h_ref @ E.T, h_cur @ E  # epipolar lines E x_ref in the current image, E^T x_cur
     algebraic = np.sum(h_cur * line_cur, axis=1)
     norm = np.sqrt(line_cur[:, 0] ** 2 + line_cur[:, 1] ** 2 + line_ref[:, 0] ** 2 + line_ref[:, 1] ** 2)
@@ -213,8 +213,8 @@ def sampson_errors(R: np.ndarray, t: np.ndarray, h_ref: np.ndarray, h_cur: np.nd
               + h_cur[:, :, None] * (line_ref * in_image)[:, None, :])  # norm · d(norm)/dE
     d_residual = (h_cur[:, :, None] * h_ref[:, None, :] - (residual / norm)[:, None, None] * d_norm)
     d_residual /= norm[:, None, None]
-    generators = np.stack([_skew(t) @ _skew(axis) @ R for axis in np.eye(3)]
-                          + [_skew(direction) @ R for direction in _tangent(t)])
+    generators = np.stack([skew(t) @ skew(axis) @ R for axis in np.eye(3)]
+                          + [skew(direction) @ R for direction in _tangent(t)])
     return residual, d_residual.reshape(-1, 9) @ generators.reshape(5, 9).T
 
 
@@ -230,10 +230,6 @@ def _fit_rotation(x_a: np.ndarray, x_b: np.ndarray) -> np.ndarray:
     rays_b /= np.linalg.norm(rays_b, axis=1, keepdims=True)
     u, _, vt = np.linalg.svd(rays_b.T @ rays_a)
     return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def _homography_score(H: np.ndarray, ref: np.ndarray, cur: np.ndarray, sigma: float) -> float:
