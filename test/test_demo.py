@@ -29,8 +29,10 @@ def test_live_demo_runs_the_chain_and_prints_metrics_and_the_plot(tmp_path):
     assert counts["/yolopoint_vo/odometry"] == len(poses) and counts["/tf"] >= len(poses)
     assert counts["/tf_static"] == 1 and counts["/yolopoint_vo/debug_image/compressed"] == len(poses)
     assert counts["/yolopoint_vo/landmarks"] == counts["/yolopoint_vo/detections_2d"] == len(poses)
+    # Every frame's cloud is mapped, also when the node was held up for seconds (the map stops after the node).
     summary = json.loads((tmp_path / "map" / "landmark_map.json").read_text())
-    assert summary["clouds_mapped"] == len(poses) and (tmp_path / "map" / "landmarks_top.png").stat().st_size > 0
+    assert summary["clouds_mapped"] == len(poses), (tmp_path / "landmark_map.log").read_text()[-3000:]
+    assert (tmp_path / "map" / "landmarks_top.png").stat().st_size > 0
 
 
 def test_demo_stops_with_a_message_when_the_node_cannot_start(tmp_path):

@@ -58,6 +58,7 @@ def run_scenario(tmp_path: Path, domain_id: int, tf_delay_s: float, stop_with_si
         log.close()
     log_text = (tmp_path / "landmark_map.log").read_text()
     assert (out / "landmark_map.json").exists(), log_text
+    assert "receiving: /yolopoint_vo/landmarks and /tf have publishers" in log_text  # what yolopoint_demo waits for
     return json.loads((out / "landmark_map.json").read_text()), json.loads(report.read_text())
 
 

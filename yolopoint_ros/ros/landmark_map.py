@@ -33,7 +33,9 @@ from yolopoint_ros.ros.tf_buffer import TfBuffer
 from yolopoint_ros.transform_tree import DEFAULT_CACHE_S
 
 NODE_NAME = "landmark_map"
+READY_LINE = "receiving"  # logged once the landmarks and /tf have publishers
 RETRY_PERIOD_S = 0.05  # how often clouds waiting for TF are looked up again
+STOP_DRAIN_S = 0.5  # on a stop, clouds already sent go on being taken in this long (a Ctrl-C right after the node)
 _THROTTLE_S = 5.0
 # Why a cloud was not mapped; each is a `skipped_<reason>` counter (0 until it happens).
 SKIP_REASONS = ("before_tf", "not_connected", "tf_timeout", "queue_full", "bad_cloud")
@@ -93,10 +95,19 @@ class LandmarkMapNode(Node):
         self.create_subscription(PointCloud2, options.landmarks_topic, self._on_cloud, QoSProfile(depth=100))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(RETRY_PERIOD_S, self._retry, clock=steady)
+        self._publishers_timer = self.create_timer(RETRY_PERIOD_S, self._announce_publishers, clock=steady)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.get_logger().info(f"mapping {self.resolve_topic_name(options.landmarks_topic)} into frame "
                                f"{options.map_frame!r}; writes {options.out} when stopped")
+
+    def _announce_publishers(self) -> None:
+        """Says once that the landmarks topic and /tf have publishers: from then on their messages reach the map
+        (a script that starts the map beside a node waits for this line before it plays data)."""
+        topic = self.resolve_topic_name(self.options.landmarks_topic)
+        if self.count_publishers(topic) and self.count_publishers("/tf"):
+            self.get_logger().info(f"{READY_LINE}: {topic} and /tf have publishers")
+            self._publishers_timer.cancel()
 
     def _on_cloud(self, msg: PointCloud2) -> None:
         self.last_cloud_monotonic = time.monotonic()
@@ -275,6 +286,9 @@ def main(argv: list[str] | None = None) -> int:
             if None not in (options.idle_timeout_s, idle_since) and now - idle_since >= options.idle_timeout_s:
                 node.get_logger().info(f"no landmarks cloud for {options.idle_timeout_s} s: stopping")
                 break
+        drain_until = time.monotonic() + STOP_DRAIN_S
+        while time.monotonic() < drain_until:
+            executor.spin_once(timeout_sec=0.05)
         summary = node.finish()
         print(f"{NODE_NAME}: wrote {', '.join(str(options.out / name) for name in OUTPUT_FILES.values())}\n"
               + json.dumps(summary, indent=2), flush=True)

@@ -9,7 +9,6 @@ of the ROS part.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import random
@@ -35,7 +34,6 @@ RECORDED_TOPICS = (
                                             "detections_2d", "class_names", "debug_image/compressed")),
 )
 MAP_RANGE_M = 20.0  # landmark_map --max-range: stereo depth noise grows with the square of the range
-MAP_IDLE_TIMEOUT_S = 5.0  # landmark_map --idle-timeout: the node sends a cloud per frame, several per second
 
 
 def _config_file(name: str) -> Path:
@@ -67,6 +65,8 @@ def _ros_env() -> dict[str, str]:
 
 
 def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, weights: str) -> Path:
+    from yolopoint_ros.ros.landmark_map import READY_LINE  # ROS is needed here only, not by --offline
+
     bag = out / "bag"
     _run([*_tool("kitti_to_bag"), str(seq_dir), str(bag), "--cameras", "gray", "--force"])
     trajectory = out / "trajectory_live.txt"
@@ -82,10 +82,10 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
     # Receive times on the wall clock, as rosbag2 records (sim time is 0 until the first /clock).
     recorder_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_recorder", str(out / "outputs"), "--topics",
                     *RECORDED_TOPICS]
-    # The map stops by itself once the node's clouds have stopped coming (counted from the first), so the last
-    # frame's cloud and TF are in it; a SIGINT right after the node's last trajectory line could cut them off.
+    # The map runs until it is stopped after the node (no --idle-timeout: a node held up a few seconds, say by a
+    # slow disk, would stop it early).
     mapper_cmd = [sys.executable, "-m", "yolopoint_ros.ros.landmark_map", "--out", str(out / "map"), "--max-range",
-                  str(MAP_RANGE_M), "--inliers-only", "--idle-timeout", str(MAP_IDLE_TIMEOUT_S)]
+                  str(MAP_RANGE_M), "--inliers-only"]
     # Only the topics the node subscribes to, so waiting for their subscriber cannot hang on the others.
     player_cmd = [sys.executable, "-m", "yolopoint_ros.ros.bag_player", str(bag), "--rate", str(rate),
                   "--topics", *CAMERA_TOPICS, "--wait-for-subscribers"]
@@ -96,8 +96,9 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
         for command, log in ((node_cmd, None), (recorder_cmd, out / "bag_recorder.log"),
                              (mapper_cmd, out / "landmark_map.log")):
             processes.append(_start(command, env, log))
-        node, recorder, mapper = processes
-        _wait_until_recording(out / "bag_recorder.log", node)
+        node = processes[0]
+        _wait_until_listening({out / "bag_recorder.log": [f"recording {topic} (" for topic in RECORDED_TOPICS],
+                               out / "landmark_map.log": [f"{READY_LINE}: "]}, node)
         processes.append(_start(player_cmd, env))
         player = processes[-1]
         while player.poll() is None:  # a node that fails to start would leave the player waiting forever
@@ -107,10 +108,10 @@ def _live(seq_dir: Path, out: Path, frames: int, rate: float, frontend: str, wei
         if player.returncode != 0:
             raise SystemExit(f"yolopoint_demo: bag_player exited with code {player.returncode}")
         _wait_for_lines(trajectory, frames, timeout_s=30.0)
-        with contextlib.suppress(subprocess.TimeoutExpired):  # stopped below
-            mapper.wait(timeout=MAP_IDLE_TIMEOUT_S + 10.0)
     finally:  # also on Ctrl-C: no process is left running; the recorder and the map finish their files
-        for process in reversed(processes):
+        # The player first (no new frames), then the node (it finishes its frame), then the two that take in what
+        # the node sent.
+        for process in (*processes[3:], *processes[:3]):
             _stop(process)
     print(f"recorded the node's outputs: {out / 'outputs' / 'outputs.mcap'} (log {out / 'bag_recorder.log'}); "
           f"landmark map: {out / 'map'} (log {out / 'landmark_map.log'})", flush=True)
@@ -126,18 +127,21 @@ def _start(command: list[str], env: dict[str, str], log: Path | None = None) -> 
         return subprocess.Popen(command, env=env, stdout=file, stderr=subprocess.STDOUT)
 
 
-def _wait_until_recording(log: Path, node: subprocess.Popen, timeout_s: float = 120.0) -> None:
-    """Until bag_recorder has subscribed to every recorded topic (the node publishes them all from its start),
-    so the replay's first frames are in the bag."""
+def _wait_until_listening(logs: dict[Path, list[str]], node: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    """Until each log holds all its lines: bag_recorder has subscribed to every recorded topic and landmark_map sees
+    the node's landmarks and /tf (the node publishes them all from its start), so the replay's first frames are
+    recorded and mapped."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and node.poll() is None:
-        text = log.read_text() if log.is_file() else ""
-        if all(f"recording {topic} (" in text for topic in RECORDED_TOPICS):
+        missing = {log: [line for line in lines if line not in (log.read_text() if log.is_file() else "")]
+                   for log, lines in logs.items()}
+        if not any(missing.values()):
             return
         time.sleep(0.2)
     if node.poll() is not None:
         raise SystemExit(f"yolopoint_demo: vo_node exited with code {node.returncode}; see its log above")
-    raise SystemExit(f"yolopoint_demo: bag_recorder did not subscribe to every topic in {timeout_s:.0f} s; see {log}")
+    late = ", ".join(f"{log} lacks {lines[0]!r}" for log, lines in missing.items() if lines)
+    raise SystemExit(f"yolopoint_demo: not listening after {timeout_s:.0f} s: {late}")
 
 
 def _stop(process: subprocess.Popen) -> None:
