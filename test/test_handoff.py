@@ -3,6 +3,7 @@
 ~/odometry, ~/keypoints, ~/detections and camera_info, frame by frame."""
 
 import json
+import signal
 import subprocess
 import time
 
@@ -49,19 +50,23 @@ def replay(tmp_path_factory):
     collector.collect(f"{NODE}/class_names", String, LATCHED)
     collector.collect(camera_info_topic(0), CameraInfo)
     node = start_vo_node(folder / "node.log")
+    # Stopped after the node, as yolopoint_demo does (an --idle-timeout would cut a node held up that long).
     mapper = subprocess.Popen([*TOOL, "yolopoint_ros.ros.landmark_map", "--out", str(folder / "map"),
-                               "--idle-timeout", "5", "--max-range", str(MAP_RANGE_M)], stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True)
+                               "--max-range", str(MAP_RANGE_M)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and collector.node.count_subscribers(f"{NODE}/landmarks") < 2:
             time.sleep(0.1)  # ours and the map's
         play_and_wait(bag, collector, FRAMES)
-        mapper_output = mapper.communicate(timeout=60)[0]  # it stops 5 s after the last cloud
     finally:
-        mapper.kill()
         code = stop(node)
-        collector.close()
+        mapper.send_signal(signal.SIGINT)
+        try:
+            mapper_output = mapper.communicate(timeout=60)[0]
+        finally:
+            mapper.kill()
+            collector.close()
     assert code == 0, (folder / "node.log").read_text()[-3000:]
     assert mapper.returncode == 0, mapper_output
     received = collector.messages()
