@@ -1,12 +1,14 @@
 """Motion estimation on synthetic correspondences: stereo triangulation + PnP, the mono two-view initialisation,
-covariance."""
+covariance; stereo PnP's steps on real synthetic `urban` frames through the bundled model."""
 
 import cv2
 import numpy as np
 import pytest
+from synthetic_world import render
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.local_refinement import refine_pose_and_points
 from yolopoint_ros.vo.motion import (
@@ -15,6 +17,7 @@ from yolopoint_ros.vo.motion import (
     step_covariance,
     transform_from_rvec,
 )
+from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.stereo import refine_disparities, stereo_candidates, triangulate_rectified
 from yolopoint_ros.vo.two_view import (
     initialize_two_view,
@@ -23,6 +26,7 @@ from yolopoint_ros.vo.two_view import (
     refine_essential_motion,
     sampson_errors,
 )
+from yolopoint_ros.vo.types import TrackingState
 
 CAMERA = Camera(fx=718.856, fy=718.856, cx=607.1928, cy=185.2157, width=1241, height=376, baseline_m=0.537)
 
@@ -135,6 +139,58 @@ def test_pnp_recovers_known_motion_despite_outliers_and_pixel_noise():
     assert rotation_error < 0.1
     assert np.isin(outliers, estimate.inliers).sum() <= 5
     assert estimate.num_inliers >= 280
+
+
+def test_pnp_keeps_the_true_inliers_at_a_threshold_near_the_keypoint_noise():
+    # Keypoints as noisy as the network's (~0.7 px apart in a pair) against PnP's 1 px threshold: a pose fitted to a
+    # 4-point sample reprojects many true inliers farther than 1 px; the regrown consensus takes them back.
+    rng = np.random.default_rng(2)
+    T_true = known_step()
+    points = visible_points(rng, 400, T_true)
+    noise = 0.35
+    left = CAMERA.project(points) + rng.normal(0, noise, (len(points), 2))
+    right = CAMERA.project(points - [CAMERA.baseline_m, 0, 0]) + rng.normal(0, noise, (len(points), 2))
+    points_prev = triangulate_rectified(CAMERA, left, left[:, 0] - right[:, 0])
+    current = CAMERA.project(transform_points(invert_transform(T_true), points)) + rng.normal(0, noise, left.shape)
+    outliers = rng.choice(len(points), 100, replace=False)
+    current[outliers] = rng.uniform([0, 0], [CAMERA.width, CAMERA.height], (100, 2))
+    config = VOConfig()
+    true_inliers = np.flatnonzero(np.linalg.norm(CAMERA.project(transform_points(invert_transform(T_true),
+                                                                                 points_prev)) - current, axis=1)
+                                  <= config.pnp_reprojection_px)
+
+    estimate = estimate_pnp(points_prev, current, CAMERA, config)
+
+    assert estimate is not None
+    translation_error, rotation_error = pose_errors(estimate.T_prev_cam, T_true)
+    # measured: 2.6 mm, 0.019 deg, 97.9 % of the 238 true inliers, no outlier (the EPnP-kernel RANSAC without the
+    # regrowing: 9.6 mm, 96.2 %)
+    assert translation_error < 0.005 and rotation_error < 0.05
+    assert np.isin(true_inliers, estimate.inliers).mean() >= 0.97
+    assert np.isin(outliers, estimate.inliers).sum() <= 2
+
+
+URBAN_STEPS = 6  # `urban` seed 3 (a development seed), 10 Hz, ~0.9 m per step
+
+
+@pytest.fixture(scope="module")
+def urban_steps(tmp_path_factory, bundled_frontend):
+    """(VO results, true T_prev_cam) of each step of a short `urban` run, stereo, at the defaults."""
+    urban = render(tmp_path_factory.mktemp("urban"), "urban", 3, URBAN_STEPS + 1)
+    vo = VisualOdometry(bundled_frontend, urban.camera, VOConfig())
+    results = [vo.process(kitti_frame(urban, i)) for i in range(len(urban))]
+    truth = [invert_transform(urban.poses[i - 1]) @ urban.poses[i] for i in range(1, len(urban))]
+    return results[1:], truth
+
+
+def test_stereo_pnp_recovers_the_true_steps_of_real_urban_frames(urban_steps):
+    results, truth = urban_steps
+    assert all(result.state is TrackingState.OK for result in results)
+    errors = np.array([pose_errors(result.T_prev_cam, T) for result, T in zip(results, truth, strict=True)])
+    # measured: 3.7-16.5 mm (mean 10.1), 0.012-0.041 deg; the EPnP-kernel RANSAC without the regrowing: 9.2-51.8 mm
+    # (mean 20.5), up to 0.065 deg
+    assert errors[:, 0].max() < 0.03 and errors[:, 0].mean() < 0.015
+    assert errors[:, 1].max() < 0.06
 
 
 def test_pnp_gives_none_for_too_few_points():

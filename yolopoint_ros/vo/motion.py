@@ -35,7 +35,8 @@ def transform_from_rvec(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera, config: VOConfig,
                  initial_T_prev_cam: np.ndarray | None = None) -> MotionEstimate | None:
     """Metric step from 3D points of the previous frame (N×3, previous camera frame) seen at pixels of
-    the current frame (N×2), by cv2.solvePnPRansac then, optionally, cv2.solvePnPRefineLM on the inliers.
+    the current frame (N×2), by cv2.solvePnPRansac (AP3P minimal solver; its consensus regrown, _regrow_consensus)
+    then, optionally, cv2.solvePnPRefineLM on the inliers.
     With initial_T_prev_cam, no RANSAC: that step is refined (always) on the correspondences it reprojects within
     the threshold.
 
@@ -51,12 +52,13 @@ def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: 
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(
                 object_points, image_points, K, None, iterationsCount=config.pnp_iterations,
                 reprojectionError=config.pnp_reprojection_px, confidence=config.pnp_confidence,
-                flags=cv2.SOLVEPNP_ITERATIVE)
+                flags=cv2.SOLVEPNP_AP3P)
         except cv2.error:
             return None
         if not ok or inliers is None or len(inliers) < 6:
             return None
-        inliers = inliers.reshape(-1)
+        rvec, tvec, inliers = _regrow_consensus(object_points, image_points, K, rvec, tvec, inliers.reshape(-1),
+                                                config.pnp_reprojection_px)
     else:
         T_cam_prev = invert_transform(initial_T_prev_cam)
         rvec, tvec = cv2.Rodrigues(T_cam_prev[:3, :3])[0], T_cam_prev[:3, 3:4].copy()
@@ -71,6 +73,27 @@ def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: 
     if not np.all(np.isfinite(T_prev_cam)):
         return None
     return MotionEstimate(T_prev_cam, inliers.astype(np.int64))
+
+
+# A RANSAC pose is fitted to 4 noisy points, so at a threshold near the keypoints' own error (1 px against ~0.7 px)
+# its consensus misses many true inliers, and LM on that consensus keeps the sample's bias. LM on the inliers, then
+# the inliers again at 3, 2 and 1 × the threshold, regrows it (LO-RANSAC's local optimisation): half of the
+# per-step error at less than half the CPU of the EPnP-kernel RANSAC (bench/README.md, "PnP RANSAC's solver").
+CONSENSUS_SCALES = (3.0, 2.0, 1.0)
+
+
+def _regrow_consensus(object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray, rvec: np.ndarray,
+                      tvec: np.ndarray, inliers: np.ndarray, threshold_px: float,
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rvec, tvec, inliers at threshold_px) after LM on the consensus and its re-selection at each of
+    CONSENSUS_SCALES × threshold_px in turn; a step that would leave fewer than 6 inliers is not taken."""
+    for scale in CONSENSUS_SCALES:
+        refined = cv2.solvePnPRefineLM(object_points[inliers], image_points[inliers], K, None, rvec, tvec)
+        regrown = _inliers(object_points, image_points, K, *refined, scale * threshold_px)
+        if len(regrown) < 6:
+            break
+        (rvec, tvec), inliers = refined, regrown
+    return rvec, tvec, inliers
 
 
 def _inliers(object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray, rvec: np.ndarray,
