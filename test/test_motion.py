@@ -159,12 +159,12 @@ def test_pnp_keeps_the_true_inliers_at_a_threshold_near_the_keypoint_noise():
                                                                                  points_prev)) - current, axis=1)
                                   <= config.pnp_reprojection_px)
 
-    estimate = estimate_pnp(points_prev, current, CAMERA, config)
+    estimate = estimate_pnp(points_prev, current, CAMERA, config, regrow_consensus=True)
 
     assert estimate is not None
     translation_error, rotation_error = pose_errors(estimate.T_prev_cam, T_true)
-    # measured: 2.6 mm, 0.019 deg, 97.9 % of the 238 true inliers, no outlier (the EPnP-kernel RANSAC without the
-    # regrowing: 9.6 mm, 96.2 %)
+    # measured: 2.6 mm, 0.019 deg, 97.9 % of the 238 true inliers, no outlier (the EPnP-kernel RANSAC,
+    # regrow_consensus false: 9.6 mm, 96.2 %)
     assert translation_error < 0.005 and rotation_error < 0.05
     assert np.isin(true_inliers, estimate.inliers).mean() >= 0.97
     assert np.isin(outliers, estimate.inliers).sum() <= 2

@@ -33,12 +33,14 @@ def transform_from_rvec(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 
 
 def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: Camera, config: VOConfig,
-                 initial_T_prev_cam: np.ndarray | None = None) -> MotionEstimate | None:
+                 initial_T_prev_cam: np.ndarray | None = None, regrow_consensus: bool = False,
+                 ) -> MotionEstimate | None:
     """Metric step from 3D points of the previous frame (N×3, previous camera frame) seen at pixels of
-    the current frame (N×2), by cv2.solvePnPRansac (AP3P minimal solver; its consensus regrown, _regrow_consensus)
-    then, optionally, cv2.solvePnPRefineLM on the inliers.
+    the current frame (N×2), by cv2.solvePnPRansac then, optionally, cv2.solvePnPRefineLM on the inliers.
     With initial_T_prev_cam, no RANSAC: that step is refined (always) on the correspondences it reprojects within
     the threshold.
+    regrow_consensus (stereo): RANSAC with the AP3P 4-point solver and its consensus regrown (_regrow_consensus);
+    otherwise the EPnP-kernel RANSAC (SOLVEPNP_ITERATIVE), which the mono map keeps until it is measured there.
 
     Returns None when RANSAC fails or the result is not finite.
     """
@@ -52,13 +54,15 @@ def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: 
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(
                 object_points, image_points, K, None, iterationsCount=config.pnp_iterations,
                 reprojectionError=config.pnp_reprojection_px, confidence=config.pnp_confidence,
-                flags=cv2.SOLVEPNP_AP3P)
+                flags=cv2.SOLVEPNP_AP3P if regrow_consensus else cv2.SOLVEPNP_ITERATIVE)
         except cv2.error:
             return None
         if not ok or inliers is None or len(inliers) < 6:
             return None
-        rvec, tvec, inliers = _regrow_consensus(object_points, image_points, K, rvec, tvec, inliers.reshape(-1),
-                                                config.pnp_reprojection_px)
+        inliers = inliers.reshape(-1)
+        if regrow_consensus:
+            rvec, tvec, inliers = _regrow_consensus(object_points, image_points, K, rvec, tvec, inliers,
+                                                    config.pnp_reprojection_px)
     else:
         T_cam_prev = invert_transform(initial_T_prev_cam)
         rvec, tvec = cv2.Rodrigues(T_cam_prev[:3, :3])[0], T_cam_prev[:3, 3:4].copy()
@@ -78,7 +82,7 @@ def estimate_pnp(points_prev: np.ndarray, keypoints_cur_px: np.ndarray, camera: 
 # A RANSAC pose is fitted to 4 noisy points, so at a threshold near the keypoints' own error (1 px against ~0.7 px)
 # its consensus misses many true inliers, and LM on that consensus keeps the sample's bias. LM on the inliers, then
 # the inliers again at 3, 2 and 1 × the threshold, regrows it (LO-RANSAC's local optimisation): half of the
-# per-step error at less than half the CPU of the EPnP-kernel RANSAC (bench/README.md, "PnP RANSAC's solver").
+# per-step error at less than half the CPU of the EPnP-kernel RANSAC (bench/README.md, "PnP RANSAC's minimal solver").
 CONSENSUS_SCALES = (3.0, 2.0, 1.0)
 
 

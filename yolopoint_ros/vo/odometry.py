@@ -356,7 +356,7 @@ class VisualOdometry:
         used = index_cur[has_depth]  # the current keypoints of the correspondences given to PnP
         if has_depth.sum() >= config.lost_inliers:
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
-                                    initial_T_prev_cam)
+                                    initial_T_prev_cam, regrow_consensus=True)
         if estimate is not None and initial_T_prev_cam is None and estimate.num_inliers < config.min_inliers \
                 and self._implausible(estimate.T_prev_cam, max_step_change_m):
             # A weak step the platform cannot make: most likely fitted to a moving object the boxes missed (a van
