@@ -117,18 +117,24 @@ def test_refine_disparities_follows_its_definition_and_finds_a_known_shift():
     assert np.median(errors) < 0.2 and errors.max() < 1.0  # measured 0.08 and 0.62 px
 
 
-def test_pnp_recovers_known_motion_despite_outliers_and_pixel_noise():
-    rng = np.random.default_rng(1)
-    T_true = known_step()
+def pnp_correspondences(rng: np.random.Generator, T_true: np.ndarray, noise_px: float,
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points_prev triangulated from a noisy stereo pair, their noisy pixels after the step T_true, the indices of
+    the 100 of 400 made wrong matches)."""
     points = visible_points(rng, 400, T_true)
-    noise = 0.1
-    left = CAMERA.project(points) + rng.normal(0, noise, (len(points), 2))
-    right = CAMERA.project(points - [CAMERA.baseline_m, 0, 0]) + rng.normal(0, noise, (len(points), 2))
+    left = CAMERA.project(points) + rng.normal(0, noise_px, (len(points), 2))
+    right = CAMERA.project(points - [CAMERA.baseline_m, 0, 0]) + rng.normal(0, noise_px, (len(points), 2))
     points_prev = triangulate_rectified(CAMERA, left, left[:, 0] - right[:, 0])
     current = CAMERA.project(transform_points(invert_transform(T_true), points))
-    current += rng.normal(0, noise, current.shape)
+    current += rng.normal(0, noise_px, current.shape)
     outliers = rng.choice(len(points), 100, replace=False)  # 25 % wrong matches
     current[outliers] = rng.uniform([0, 0], [CAMERA.width, CAMERA.height], (100, 2))
+    return points_prev, current, outliers
+
+
+def test_pnp_recovers_known_motion_despite_outliers_and_pixel_noise():
+    T_true = known_step()
+    points_prev, current, outliers = pnp_correspondences(np.random.default_rng(1), T_true, 0.1)
 
     estimate = estimate_pnp(points_prev, current, CAMERA, VOConfig())
 
@@ -144,16 +150,8 @@ def test_pnp_recovers_known_motion_despite_outliers_and_pixel_noise():
 def test_pnp_keeps_the_true_inliers_at_a_threshold_near_the_keypoint_noise():
     # Keypoints as noisy as the network's (~0.7 px apart in a pair) against PnP's 1 px threshold: a pose fitted to a
     # 4-point sample reprojects many true inliers farther than 1 px; the regrown consensus takes them back.
-    rng = np.random.default_rng(2)
     T_true = known_step()
-    points = visible_points(rng, 400, T_true)
-    noise = 0.35
-    left = CAMERA.project(points) + rng.normal(0, noise, (len(points), 2))
-    right = CAMERA.project(points - [CAMERA.baseline_m, 0, 0]) + rng.normal(0, noise, (len(points), 2))
-    points_prev = triangulate_rectified(CAMERA, left, left[:, 0] - right[:, 0])
-    current = CAMERA.project(transform_points(invert_transform(T_true), points)) + rng.normal(0, noise, left.shape)
-    outliers = rng.choice(len(points), 100, replace=False)
-    current[outliers] = rng.uniform([0, 0], [CAMERA.width, CAMERA.height], (100, 2))
+    points_prev, current, outliers = pnp_correspondences(np.random.default_rng(2), T_true, 0.35)
     config = VOConfig()
     true_inliers = np.flatnonzero(np.linalg.norm(CAMERA.project(transform_points(invert_transform(T_true),
                                                                                  points_prev)) - current, axis=1)
