@@ -67,6 +67,9 @@ yolopoint_vo:
     # stereo: detect objects in the right image too; false: its keypoints only, masked through the left
     # image's dynamic keypoints carried over from the previous frame (faster)
     stereo_right_boxes: true
+    # stereo, model boxes: a left keypoint matching one that was dynamic in the previous frame stays dynamic (a
+    # vehicle the boxes miss while tracked; always on with stereo_right_boxes false)
+    dynamic_carry_over: false
     # PnP RANSAC reprojection threshold
     pnp_reprojection_px: 1.0
     # PnP RANSAC iterations

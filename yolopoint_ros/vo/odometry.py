@@ -230,10 +230,12 @@ class VisualOdometry:
     def _filter(self, detected: list[Features], frame: Frame) -> _Filtered:
         """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images.
 
-        A stereo pair without the right image's boxes (stereo_right_boxes false) is filtered by carrying over
-        instead: a left keypoint that matches one that was dynamic in the previous frame stays dynamic (an object
-        the detector misses for a frame stays masked), and the stereo matching sees the dynamic left keypoints
-        too, so the right image's object keypoints pair with their own partners, then are dropped with them.
+        The model's boxes are carried over with dynamic_carry_over (stereo): a left keypoint that matches one that
+        was dynamic in the previous frame stays dynamic (an object the detector misses, or the part of a truck
+        outside its box, stays masked while its keypoints are tracked). A stereo pair without the right image's
+        boxes (stereo_right_boxes false) is always filtered so, and there the stereo matching sees the dynamic left
+        keypoints too, so the right image's object keypoints pair with their own partners, then are dropped with
+        them.
         """
         source = self.config.box_source
         right = detected[1] if len(detected) > 1 else None
@@ -260,8 +262,9 @@ class VisualOdometry:
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right_static = None
         carry_over = right is not None and source == "model" and not self.config.stereo_right_boxes
-        if carry_over:
+        if carry_over or (right is not None and source == "model" and self.config.dynamic_carry_over):
             drop_left |= self._carried_over(detected[0], drop_left)
+        if carry_over:
             right_static = np.ones(len(right), bool)
         elif right is not None:
             right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
@@ -409,8 +412,9 @@ class VisualOdometry:
     def _static_boxes(self, filtered: _Filtered, dynamic_points: np.ndarray, temporal: Matches,
                       T_prev_cam: np.ndarray) -> _StaticBoxes | None:
         """The box motion check (stereo, after an OK pose from the static keypoints): which dynamic boxes move with
-        the static world, and which dynamic keypoints rejoin the static set (inside such a box and no other
-        dynamic box; one carried over from the previous frame, in no box, stays dynamic)."""
+        the static world, and which dynamic keypoints rejoin the static set: inside such a box and no other dynamic
+        box, or carried over from the previous frame (in no box) and fitting the motion itself (the static
+        background a box's edge passed on)."""
         if self._previous_dynamic is None or len(filtered.dynamic) == 0:
             return None
         pool, pool_points, pool_track_ids = self._pool(temporal)
@@ -428,7 +432,8 @@ class VisualOdometry:
         static = static_boxes(in_box, tested, fitting)
         static_box = np.zeros(len(filtered.boxes), bool)
         static_box[dynamic_boxes[static]] = True
-        rejoin = in_box[:, static].any(axis=1) & ~in_box[:, ~static].any(axis=1)
+        carried = ~in_box.any(axis=1)
+        rejoin = (in_box[:, static].any(axis=1) & ~in_box[:, ~static].any(axis=1)) | (carried & tested & fitting)
         kept = rejoin[matches.index_b]
         position = np.cumsum(rejoin) - 1  # a dynamic keypoint's index among the rejoining ones
         return _StaticBoxes(rejoin, static_box,
