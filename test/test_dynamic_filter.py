@@ -1,5 +1,6 @@
 """The dynamic-box filter: exactly the keypoints inside dynamic boxes (plus margin) are dropped; on real frames, a
-stereo pair without the right image's boxes is masked by carrying dynamic keypoints over."""
+stereo pair without the right image's boxes, or with dynamic_carry_over, is masked by carrying dynamic keypoints over,
+and the box motion check gives the static background that a box passed on back to the static set."""
 
 import numpy as np
 import pytest
@@ -66,11 +67,21 @@ def alongside(tmp_path_factory) -> KittiSequence:
     return render(tmp_path_factory.mktemp("alongside"), "alongside", 0, ALONGSIDE_FRAMES, "--depth")
 
 
+def run(alongside: KittiSequence, bundled_frontend, **config) -> list[FrameResult]:
+    vo = VisualOdometry(bundled_frontend, alongside.camera, VOConfig(**config))
+    return [vo.process(kitti_frame(alongside, i)) for i in range(len(alongside))]
+
+
 @pytest.fixture(scope="module")
 def alongside_run(alongside, bundled_frontend) -> list[FrameResult]:
     """The stereo VO with the right image through the keypoint part of the network only."""
-    vo = VisualOdometry(bundled_frontend, alongside.camera, VOConfig(stereo_right_boxes=False))
-    return [vo.process(kitti_frame(alongside, i)) for i in range(len(alongside))]
+    return run(alongside, bundled_frontend, stereo_right_boxes=False)
+
+
+@pytest.fixture(scope="module")
+def carry_over_run(alongside, bundled_frontend) -> list[FrameResult]:
+    """The stereo VO with the right image's boxes and the carry-over."""
+    return run(alongside, bundled_frontend, dynamic_carry_over=True)
 
 
 def test_right_keypoints_on_objects_the_left_boxes_see_give_no_static_point_its_depth(alongside, alongside_run):
@@ -99,9 +110,10 @@ def test_right_keypoints_on_objects_the_left_boxes_see_give_no_static_point_its_
     assert checked > 1000 and on_objects <= 0.001 * checked, (on_objects, checked)
 
 
-def test_an_object_the_left_boxes_miss_for_a_frame_stays_masked(alongside, alongside_run):
+@pytest.mark.parametrize("results", ["alongside_run", "carry_over_run"])
+def test_an_object_the_left_boxes_miss_for_a_frame_stays_masked(alongside, results, request):
     missed = []  # per frame that leaves 20 or more of the truck's keypoints outside its boxes: the carried share
-    for i, result in enumerate(alongside_run):
+    for i, result in enumerate(request.getfixturevalue(results)):
         truck = np.array([box for box in alongside.gt_boxes(i) if box[0] == 0 and box[2] > 300])  # the one beside
         boxes = result.boxes[result.dynamic_box_mask]
         # The truck's keypoints outside every dynamic box of this frame: dynamic only if carried over.
@@ -111,6 +123,26 @@ def test_an_object_the_left_boxes_miss_for_a_frame_stays_masked(alongside, along
             & ~keypoints_in_boxes(result.dynamic_keypoints_px, boxes, 5.0)
         if static.sum() + carried.sum() >= 20:
             missed.append(carried.sum() / (static.sum() + carried.sum()))
-    # measured: 2 such frames (2 and 13, where the boxes lose the truck's near half), 73 and 57 % carried; with
-    # the right image's own boxes (stereo_right_boxes) nothing is carried: all of them are static
+    # measured: 2 such frames (2 and 13, where the boxes lose the truck's near half), 73 and 57 % carried (73 and
+    # 55 % with the right image's own boxes and dynamic_carry_over); with neither nothing is carried: all are static
     assert missed and min(missed) >= 0.4, missed
+
+
+def background_carried(alongside: KittiSequence, results: list[FrameResult]) -> int:
+    """The dynamic keypoints outside every dynamic box of their frame and every labelled object: the static
+    background the carry-over took over from a box."""
+    count = 0
+    for i, result in enumerate(results):
+        outside = ~keypoints_in_boxes(result.dynamic_keypoints_px, result.boxes[result.dynamic_box_mask], 5.0) \
+            & ~keypoints_in_boxes(result.dynamic_keypoints_px, np.asarray(alongside.gt_boxes(i)), 5.0)
+        count += int(outside.sum())
+    return count
+
+
+def test_the_box_motion_check_gives_the_carried_background_back(alongside, bundled_frontend, carry_over_run):
+    without_check = background_carried(alongside, run(alongside, bundled_frontend, dynamic_carry_over=True,
+                                                      box_motion_check=False))
+    with_check = background_carried(alongside, carry_over_run)
+    # measured: 291 carried background keypoints over the 14 frames with the check, 478 without it (each carried one
+    # that fits the motion rejoins the static set)
+    assert 0 < with_check <= 0.7 * without_check, (with_check, without_check)

@@ -413,8 +413,8 @@ class VisualOdometry:
                       T_prev_cam: np.ndarray) -> _StaticBoxes | None:
         """The box motion check (stereo, after an OK pose from the static keypoints): which dynamic boxes move with
         the static world, and which dynamic keypoints rejoin the static set: inside such a box and no other dynamic
-        box, or carried over from the previous frame (in no box) and fitting the motion itself (the static
-        background a box's edge passed on)."""
+        box, or, with dynamic_carry_over, carried over from the previous frame (in no box) and fitting the motion
+        itself (the static background a box's edge passed on; without it a carried keypoint stays dynamic)."""
         if self._previous_dynamic is None or len(filtered.dynamic) == 0:
             return None
         pool, pool_points, pool_track_ids = self._pool(temporal)
@@ -432,8 +432,9 @@ class VisualOdometry:
         static = static_boxes(in_box, tested, fitting)
         static_box = np.zeros(len(filtered.boxes), bool)
         static_box[dynamic_boxes[static]] = True
-        carried = ~in_box.any(axis=1)
-        rejoin = (in_box[:, static].any(axis=1) & ~in_box[:, ~static].any(axis=1)) | (carried & tested & fitting)
+        rejoin = in_box[:, static].any(axis=1) & ~in_box[:, ~static].any(axis=1)
+        if self.config.dynamic_carry_over:  # a carried keypoint (in no box) that fits the motion itself
+            rejoin |= ~in_box.any(axis=1) & tested & fitting
         kept = rejoin[matches.index_b]
         position = np.cumsum(rejoin) - 1  # a dynamic keypoint's index among the rejoining ones
         return _StaticBoxes(rejoin, static_box,
