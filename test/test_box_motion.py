@@ -4,7 +4,7 @@ trustworthy first pose (WEAK, LOST) is filtered as without the check."""
 
 import numpy as np
 import pytest
-from synthetic_world import render
+from synthetic_world import render, run_vo
 
 from yolopoint_ros.classes import DEFAULT_DYNAMIC_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence, labels_to_boxes
@@ -13,7 +13,6 @@ from yolopoint_ros.vo.box_motion import stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
 from yolopoint_ros.vo.matching import match_features
-from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.stereo import stereo_candidates, stereo_matches
 from yolopoint_ros.vo.types import FrameResult, TrackingState
 
@@ -27,8 +26,7 @@ def urban(tmp_path_factory) -> KittiSequence:
 
 
 def run(urban: KittiSequence, bundled_frontend, **config) -> list[FrameResult]:
-    vo = VisualOdometry(bundled_frontend, urban.camera, VOConfig(**{"box_source": "gt", **config}))
-    return [vo.process(kitti_frame(urban, i)) for i in range(len(urban))]
+    return run_vo(urban, bundled_frontend, **{"box_source": "gt", **config})
 
 
 @pytest.fixture(scope="module")

@@ -4,14 +4,11 @@ and the box motion check gives the static background that a box passed on back t
 
 import numpy as np
 import pytest
-from synthetic_world import render
+from synthetic_world import render, run_vo
 
 from yolopoint_ros.classes import DEFAULT_DYNAMIC_CLASSES, KITTI_CLASSES
 from yolopoint_ros.data.kitti import KittiSequence
-from yolopoint_ros.tools.vo_offline import kitti_frame
-from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes
-from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import FrameResult
 
 ALONGSIDE_FRAMES = 14  # the bundled model's left boxes lose the near half of the truck beside at frames 2 and 13
@@ -67,21 +64,16 @@ def alongside(tmp_path_factory) -> KittiSequence:
     return render(tmp_path_factory.mktemp("alongside"), "alongside", 0, ALONGSIDE_FRAMES, "--depth")
 
 
-def run(alongside: KittiSequence, bundled_frontend, **config) -> list[FrameResult]:
-    vo = VisualOdometry(bundled_frontend, alongside.camera, VOConfig(**config))
-    return [vo.process(kitti_frame(alongside, i)) for i in range(len(alongside))]
-
-
 @pytest.fixture(scope="module")
 def alongside_run(alongside, bundled_frontend) -> list[FrameResult]:
     """The stereo VO with the right image through the keypoint part of the network only."""
-    return run(alongside, bundled_frontend, stereo_right_boxes=False)
+    return run_vo(alongside, bundled_frontend, stereo_right_boxes=False)
 
 
 @pytest.fixture(scope="module")
 def carry_over_run(alongside, bundled_frontend) -> list[FrameResult]:
     """The stereo VO with the right image's boxes and the carry-over."""
-    return run(alongside, bundled_frontend, dynamic_carry_over=True)
+    return run_vo(alongside, bundled_frontend, dynamic_carry_over=True)
 
 
 def test_right_keypoints_on_objects_the_left_boxes_see_give_no_static_point_its_depth(alongside, alongside_run):
@@ -140,7 +132,7 @@ def background_carried(alongside: KittiSequence, results: list[FrameResult]) -> 
 
 
 def test_the_box_motion_check_gives_the_carried_background_back(alongside, bundled_frontend, carry_over_run):
-    without_check = background_carried(alongside, run(alongside, bundled_frontend, dynamic_carry_over=True,
+    without_check = background_carried(alongside, run_vo(alongside, bundled_frontend, dynamic_carry_over=True,
                                                       box_motion_check=False))
     with_check = background_carried(alongside, carry_over_run)
     # measured: 291 carried background keypoints over the 14 frames with the check, 478 without it (each carried one
