@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-motion-prior", action="store_true",
                         help="stereo: keep every WEAK step as PnP gives it, also one far from the constant-velocity "
                              "prediction (max_acceleration_mps2 0), as before the motion prior check")
+    parser.add_argument("--carry-over", action="store_true",
+                        help="stereo, --boxes model: a keypoint matching one that was dynamic in the previous frame "
+                             "stays dynamic (dynamic_carry_over: a truck beside the camera the boxes miss or cut)")
     parser.add_argument("--scale", choices=SCALE_SOURCES, default="map",
                         help="mono scale: map (fixed at initialisation, first baseline of length 1), or step "
                              "lengths from the ground-truth poses (the paper's protocol)")
@@ -81,7 +84,8 @@ def _checks(config: VOConfig) -> str:
     if config.mode != "stereo":
         return "stereo checks n/a"
     prior = f"{config.max_acceleration_mps2:g} m/s²" if config.max_acceleration_mps2 > 0 else "off"
-    return f"box motion check {'on' if config.box_motion_check else 'off'}, motion prior {prior}"
+    return (f"box motion check {'on' if config.box_motion_check else 'off'}, motion prior {prior}, "
+            f"carry-over {'on' if config.dynamic_carry_over or not config.stereo_right_boxes else 'off'}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features,
                              parse_settings(args.yolopoint))
     config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale,
-                      box_motion_check=not args.no_box_motion_check,
+                      box_motion_check=not args.no_box_motion_check, dynamic_carry_over=args.carry_over,
                       **({"max_acceleration_mps2": 0.0} if args.no_motion_prior else {}))
     vo = VisualOdometry(frontend, sequence.camera, config)
     scale = {"stereo": "stereo baseline (metric)", "gt": "ground-truth step lengths",
