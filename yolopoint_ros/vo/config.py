@@ -65,8 +65,8 @@ class VOConfig:
     # the motion rejoins the static set (stereo_right_boxes false alone keeps it dynamic). Off by default: `alongside`
     # 2-3.4x better (README seed 0 14.54 -> 5.09 %, dev seeds 1 and 8 7.79 -> 3.80, 20.51 -> 5.98 %; 91-101 % of what
     # gt boxes recover on every seed measured), `highway` better but for held-out seed 45 (0.445 -> 0.471 %), `urban`
-    # both ways (dev seed 5 0.318 -> 0.374 %,
-    # held-out seed 44 0.267 -> 0.355 %; seeds 0, 3, 7 better) (docs/experiments.md, "Trucks beside the camera").
+    # both ways (dev seed 5 0.318 -> 0.374 %, held-out seed 44 0.267 -> 0.355 %; seeds 0, 3, 7 better)
+    # (docs/experiments.md, "Trucks beside the camera").
     dynamic_carry_over: bool = False
     # PnP RANSAC: reprojection threshold px (0, 50], iterations [10, 100000], confidence (0, 1).
     pnp_reprojection_px: float = 1.0
