@@ -63,10 +63,10 @@ class VOConfig:
     # dynamic, so a vehicle the detector misses, or the part of a truck beside the camera outside its box, stays
     # masked while its keypoints are tracked; with the box motion check a carried keypoint whose own stereo point fits
     # the motion rejoins the static set (stereo_right_boxes false alone keeps it dynamic). Off by default: `alongside`
-    # 2-3.4x better (README seed 0 14.54 -> 5.09 %, dev seeds 1 and 8 7.79 -> 3.80, 20.51 -> 5.98 %; 91-101 % of what
-    # gt boxes recover on every seed measured), `highway` better but for held-out seed 45 (0.445 -> 0.471 %), `urban`
-    # both ways (dev seed 5 0.318 -> 0.374 %, held-out seed 44 0.267 -> 0.355 %; seeds 0, 3, 7 better)
-    # (docs/experiments.md, "Trucks beside the camera").
+    # 2-4x better (with the AP3P PnP: README seed 0 11.39 -> 5.22 %, held-out seed 46 7.99 -> 3.33 %; 92-98 % of what
+    # gt boxes recover on every seed measured), but `urban` both ways (held-out seed 44 0.225 -> 0.345 %, seed 0
+    # better) and `highway` too (fresh seed 87 0.191 -> 0.278 %, seed 0 better) (docs/experiments.md, "Trucks beside
+    # the camera").
     dynamic_carry_over: bool = False
     # PnP RANSAC: reprojection threshold px (0, 50], iterations [10, 100000], confidence (0, 1).
     pnp_reprojection_px: float = 1.0
