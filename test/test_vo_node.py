@@ -596,6 +596,7 @@ def test_yolopoint_frontend_publishes_its_classes_descriptors_and_the_settings_i
         assert (ours["yolopoint.detection_threshold"], ours["yolopoint.nms_radius"],
                 ours["yolopoint.conf_thres_box"]) == ("0.12 (official defaults)", "6 (parameter)",
                                                       "0.4 (official defaults)")
+        assert ours["yolopoint.backend"] == "eager"  # what runs the network, as set
         assert "yolopoint.nms_radius 6 (parameter)" in node.log_text()
         latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
                              durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)

@@ -169,6 +169,7 @@ def test_yolopoint_frontend_runs_from_a_weights_file_with_its_settings_and_the_g
 
     from yolopoint_ros.classes import KITTI_CLASSES
     from yolopoint_ros.model import build_model
+    from yolopoint_ros.model.optimize import default_backend
 
     torch.manual_seed(0)
     weights = write_official_checkpoint(tmp_path / "random_n.pth.tar",
@@ -177,8 +178,10 @@ def test_yolopoint_frontend_runs_from_a_weights_file_with_its_settings_and_the_g
     assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--frontend",
                  "yolopoint", "--weights", str(weights), "--device", "cpu", "--frames", "0:3", "--no-progress",
                  "--yolopoint", "detection_threshold=0.0"]) == 0  # a random network's points are all below 0.12
+    auto = default_backend(torch.device("cpu"))  # onnx with the onnx extra, else fused
     assert (f"frontend yolopoint, weights {weights}, detection_threshold 0.0 (explicit), nms_radius 8 (official "
-            "defaults), conf_thres_box 0.4 (official defaults), mode stereo") in capsys.readouterr().out
+            f"defaults), conf_thres_box 0.4 (official defaults), backend {auto} (auto), mode stereo"
+            ) in capsys.readouterr().out
     assert len(read_poses(trajectory)) == 3 and np.all(np.isfinite(read_poses(trajectory)))
     assert len(read_rows(timings)) == 3
 

@@ -24,7 +24,7 @@ from yolopoint_ros.features.yolopoint_config import WEIGHT_SETTINGS, YoloPointCo
 from yolopoint_ros.model import YOLOPoint, load_checkpoint
 from yolopoint_ros.model.checkpoint import IGNORED_CLASS
 from yolopoint_ros.model.device import resolve_device
-from yolopoint_ros.model.optimize import OnnxNetwork, OpenvinoNetwork, prepare_network
+from yolopoint_ros.model.optimize import OnnxNetwork, OpenvinoNetwork, prepare_network, resolve_backend
 
 
 @contextlib.contextmanager
@@ -69,7 +69,8 @@ class YoloPointFrontend:
         model = model.to(self.device).eval()
         if self.half:
             model.half()
-        self.model = prepare_network(model, self.config.backend, self.device)
+        self.backend = resolve_backend(self.config.backend, self.device)  # what runs the network
+        self.model = prepare_network(model, self.backend, self.device)
         # With ONNX Runtime (or OpenVINO) running the network on its own threads, torch's OpenMP threads in the pre- and
         # post-processing fight them for the cores: one stereo pair took 868 ms with 2 torch threads and
         # 115-174 ms with 1 on the loaded 2-core machine (bench/README.md).
@@ -95,6 +96,11 @@ class YoloPointFrontend:
         frontend = cls(model, info.file_names, config, device)
         frontend.settings_origin = origins
         return frontend
+
+    @property
+    def backend_description(self) -> str:
+        """'onnx (auto)' or 'openvino_bf16': the backend that runs the network, and whether 'auto' chose it."""
+        return f"{self.backend} (auto)" if self.config.backend == "auto" else self.backend
 
     @property
     def descriptor_dim(self) -> int:

@@ -285,10 +285,14 @@ def default_backend(device: torch.device) -> str:
     return "onnx" if device.type == "cpu" and onnx_available() else "fused"
 
 
+def resolve_backend(backend: str, device: torch.device) -> str:
+    """The backend that runs: `backend`, or for 'auto' the default on `device`."""
+    return default_backend(device) if backend == "auto" else backend
+
+
 def prepare_network(model: YOLOPoint, backend: str, device: torch.device) -> nn.Module:
     """The module that runs `model` (already on `device`, eval mode) with the named backend ('auto' resolved)."""
-    if backend == "auto":
-        backend = default_backend(device)
+    backend = resolve_backend(backend, device)
     if backend == "eager":
         return model
     if backend == "fused":

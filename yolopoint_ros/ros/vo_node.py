@@ -197,6 +197,7 @@ class VoNode(Node):
                    for name, origin in self._frontend.settings_origin.items()}
         described = {YOLOPOINT_PREFIX + name: text
                      for name, text in describe_settings(self._frontend.config, origins).items()}
+        described[YOLOPOINT_PREFIX + "backend"] = self._frontend.backend_description
         self.get_logger().info(f"weights {weights or 'bundled'}: " + ", ".join(f"{name} {text}" for name, text
                                                                                 in described.items()))
         return described

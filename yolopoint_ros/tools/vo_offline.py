@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     scale = {"stereo": "stereo baseline (metric)", "gt": "ground-truth step lengths",
              "map": "the map's, fixed at initialisation (first baseline 1, no metric scale)"}[vo.scale_source]
     settings = (f"{settings_summary(frontend.config, frontend.settings_origin)}, "
-                if frontend_name == "yolopoint" else "")
+                f"backend {frontend.backend_description}, " if frontend_name == "yolopoint" else "")
     print(f"vo_offline: frontend {frontend_name}{' (default)' if args.frontend is None else ''}, "
           f"weights {args.weights or ('bundled' if frontend_name == 'yolopoint' else '-')}, {settings}"
           f"mode {args.mode}, boxes {args.boxes}, scale source: {scale}, {_checks(config)}, "
