@@ -129,7 +129,6 @@ class VoNode(Node):
         self._mount: tuple[str, str, bool] | None = None
         self._static_sent: tuple[str, str] | None = None
         self._tf = TfBuffer(self)  # DDS discovers the robot's TF while the frontend loads
-        tf_started = time.monotonic()
 
         from yolopoint_ros.features.factory import make_frontend  # the frontend may pull in torch
         try:
@@ -174,7 +173,7 @@ class VoNode(Node):
         self._wakeup = threading.Condition()
         self._stopping = False
 
-        self._wait_for_robot_tf(values["base_frame"], tf_started)
+        self._wait_for_robot_tf(values["base_frame"])
         self._create_publishers()
         self._create_subscriptions(values["input_qos"])
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -468,9 +467,12 @@ class VoNode(Node):
             self._path.popleft()
         self._path_pub.publish(Path(header=odometry.header, poses=list(self._path)))
 
-    def _wait_for_robot_tf(self, base_frame: str, since: float) -> None:
-        """Before any image is subscribed: up to MOUNT_WAIT_S for TF that names base_frame (a robot's
-        robot_state_publisher), so the first frame can take the camera mounting from it."""
+    def _wait_for_robot_tf(self, base_frame: str) -> None:
+        """Before any image is subscribed: up to MOUNT_WAIT_S of spinning for TF that names base_frame (a robot's
+        robot_state_publisher), so the first frame can take the camera mounting from it. Counted from here, not from
+        the TF subscription: nothing is taken in while the frontend loads (a start that took longer than
+        MOUNT_WAIT_S left no time to take in a /tf_static that DDS had already delivered)."""
+        since = time.monotonic()
         while not self._tf.knows(base_frame) and time.monotonic() - since < MOUNT_WAIT_S:
             rclpy.spin_once(self, timeout_sec=0.05)
 
