@@ -133,8 +133,8 @@ def _wait_until_listening(logs: dict[Path, list[str]], node: subprocess.Popen, t
     recorded and mapped."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and node.poll() is None:
-        missing = {log: [line for line in lines if line not in (log.read_text() if log.is_file() else "")]
-                   for log, lines in logs.items()}
+        texts = {log: log.read_text() if log.is_file() else "" for log in logs}
+        missing = {log: [line for line in lines if line not in texts[log]] for log, lines in logs.items()}
         if not any(missing.values()):
             return
         time.sleep(0.2)

@@ -85,7 +85,7 @@ def _checks(config: VOConfig) -> str:
         return "stereo checks n/a"
     prior = f"{config.max_acceleration_mps2:g} m/s²" if config.max_acceleration_mps2 > 0 else "off"
     return (f"box motion check {'on' if config.box_motion_check else 'off'}, motion prior {prior}, "
-            f"carry-over {'on' if config.dynamic_carry_over or not config.stereo_right_boxes else 'off'}")
+            f"carry-over {'on' if config.carries_over else 'off'}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -166,6 +166,12 @@ class VOConfig:
         _range("reference_inliers", self.reference_inliers, 1, 100000)
         _range("lost_covariance_scale", self.lost_covariance_scale, 1.0, 1.0e12)
 
+    @property
+    def carries_over(self) -> bool:
+        """Stereo, the model's boxes: whether dynamic keypoints are carried over to the next frame
+        (dynamic_carry_over, or always without the right image's boxes)."""
+        return self.dynamic_carry_over or not self.stereo_right_boxes
+
 
 def _choice(name: str, value: object, choices: tuple[str, ...]) -> None:
     if value not in choices:

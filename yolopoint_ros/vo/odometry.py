@@ -261,8 +261,9 @@ class VisualOdometry:
         margin = self.config.box_margin_px
         drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
         right_static = None
-        carry_over = right is not None and source == "model" and not self.config.stereo_right_boxes
-        if carry_over or (right is not None and source == "model" and self.config.dynamic_carry_over):
+        model_pair = right is not None and source == "model"
+        carry_over = model_pair and not self.config.stereo_right_boxes
+        if model_pair and self.config.carries_over:
             drop_left |= self._carried_over(detected[0], drop_left)
         if carry_over:
             right_static = np.ones(len(right), bool)
