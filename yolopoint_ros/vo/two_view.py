@@ -22,6 +22,8 @@ _HOMOGRAPHY_SCORE_RATIO = 0.45
 _ROTATION_SCORE_RATIO = 0.9
 # The best motion hypothesis must triangulate this many times more good points than the second best.
 _AMBIGUITY_RATIO = 0.75
+# [e_k]x of the three axes: the rotation's generators.
+_AXIS_SKEWS = tuple(skew(axis) for axis in np.eye(3))
 
 
 @dataclass(frozen=True)
@@ -171,18 +173,22 @@ def refine_essential_motion(P_cur: np.ndarray, x_ref: np.ndarray, x_cur: np.ndar
     def cost(residual: np.ndarray) -> float:
         return float(np.sum(np.log1p((residual / sigma) ** 2)))
 
-    residual, jacobian = sampson_errors(R, t, h_ref, h_cur)
-    current, damping = cost(residual), 1e-4
+    outer = _outer(h_ref, h_cur)
+    parts = _sampson_parts(R, t, h_ref, h_cur)
+    current, damping = cost(parts[0]), 1e-4
+    system = None  # the reweighted normal equations at (R, t); kept while a step is refused, only damping changes
     for _ in range(iterations):
-        weight = 1.0 / (1.0 + (residual / sigma) ** 2)
-        normal = jacobian.T @ (jacobian * weight[:, None])
-        delta = np.linalg.solve(normal + damping * np.diag(np.diag(normal)) + 1e-12 * np.eye(5),
-                                -jacobian.T @ (residual * weight))
+        if system is None:
+            residual, jacobian = parts[0], _sampson_jacobian(R, t, h_ref, h_cur, outer, parts)
+            weight = 1.0 / (1.0 + (residual / sigma) ** 2)
+            system = jacobian.T @ (jacobian * weight[:, None]), -jacobian.T @ (residual * weight)
+        normal, gradient = system
+        delta = np.linalg.solve(normal + damping * np.diag(np.diag(normal)) + 1e-12 * np.eye(5), gradient)
         R_new, t_new = moved_motion(R, t, delta)
-        residual_new, jacobian_new = sampson_errors(R_new, t_new, h_ref, h_cur)
-        new = cost(residual_new)
+        parts_new = _sampson_parts(R_new, t_new, h_ref, h_cur)
+        new = cost(parts_new[0])
         if new < current:
-            R, t, residual, jacobian, current, damping = R_new, t_new, residual_new, jacobian_new, new, damping * 0.1
+            R, t, parts, current, damping, system = R_new, t_new, parts_new, new, damping * 0.1, None
         else:
             damping *= 10.0
         if np.linalg.norm(delta) < 1e-10:
@@ -201,21 +207,41 @@ def sampson_errors(R: np.ndarray, t: np.ndarray, h_ref: np.ndarray, h_cur: np.nd
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The signed Sampson errors of E = [t]x R for the N×3 homogeneous normalised matches h_ref -> h_cur, and
     their N×5 Jacobian with respect to moved_motion's delta at 0."""
+    parts = _sampson_parts(R, t, h_ref, h_cur)
+    return parts[0], _sampson_jacobian(R, t, h_ref, h_cur, _outer(h_ref, h_cur), parts)
+
+
+def _outer(h_ref: np.ndarray, h_cur: np.ndarray) -> np.ndarray:
+    """N×3×3 h_cur h_refᵀ per match: the derivative of the algebraic error x_curᵀ E x_ref by E."""
+    return h_cur[:, :, None] * h_ref[:, None, :]
+
+
+def _sampson_parts(R: np.ndarray, t: np.ndarray, h_ref: np.ndarray, h_cur: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(Sampson errors, epipolar lines E x_ref in the current image, Eᵀ x_cur in the reference one, the errors'
+    denominators) of E = [t]x R: the cost needs the first, the Jacobian all four."""
     E = skew(t) @ R
-    line_cur, line_ref = h_ref @ E.T, h_cur @ E  # epipolar lines E x_ref in the current image, E^T x_cur
+    line_cur, line_ref = h_ref @ E.T, h_cur @ E
     algebraic = np.sum(h_cur * line_cur, axis=1)
     norm = np.sqrt(line_cur[:, 0] ** 2 + line_cur[:, 1] ** 2 + line_ref[:, 0] ** 2 + line_ref[:, 1] ** 2)
-    residual = algebraic / norm
+    return algebraic / norm, line_cur, line_ref, norm
+
+
+def _sampson_jacobian(R: np.ndarray, t: np.ndarray, h_ref: np.ndarray, h_cur: np.ndarray, outer: np.ndarray,
+                      parts: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """N×5: the Sampson errors' Jacobian (_sampson_parts at R, t) with respect to moved_motion's delta at 0."""
+    residual, line_cur, line_ref, norm = parts
     # d(residual)/dE per match (N×3×3), then through dE per dof: [t]x [e_k]x R for the rotation, [b_k]x R for
     # the tangent directions b_k of t.
     in_image = np.array([1.0, 1.0, 0.0])
     d_norm = ((line_cur * in_image)[:, :, None] * h_ref[:, None, :]
               + h_cur[:, :, None] * (line_ref * in_image)[:, None, :])  # norm · d(norm)/dE
-    d_residual = (h_cur[:, :, None] * h_ref[:, None, :] - (residual / norm)[:, None, None] * d_norm)
+    d_residual = (outer - (residual / norm)[:, None, None] * d_norm)
     d_residual /= norm[:, None, None]
-    generators = np.stack([skew(t) @ skew(axis) @ R for axis in np.eye(3)]
+    t_cross = skew(t)
+    generators = np.stack([t_cross @ axis @ R for axis in _AXIS_SKEWS]
                           + [skew(direction) @ R for direction in _tangent(t)])
-    return residual, d_residual.reshape(-1, 9) @ generators.reshape(5, 9).T
+    return d_residual.reshape(-1, 9) @ generators.reshape(5, 9).T
 
 
 def _tangent(t: np.ndarray) -> np.ndarray:
