@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
-from yolopoint_ros.data.poses import write_poses
+from yolopoint_ros.data.poses import read_poses, write_poses
 from yolopoint_ros.errors import ConfigError, DatasetError
 from yolopoint_ros.eval import evaluate
 from yolopoint_ros.eval.alignment import umeyama_alignment
@@ -419,6 +419,24 @@ def test_plot_is_a_valid_png_written_atomically(drive_files, tmp_path):
         pixels = np.asarray(image.convert("L"))
     assert pixels.std() > 5  # something was drawn
     assert sorted(p.name for p in plot_path.parent.iterdir()) == ["eval.png"]  # no temporary left behind
+
+
+def test_trajectory_lines_are_in_the_files_as_they_are_written_and_closing_twice_is_harmless(tmp_path):
+    """TrajectoryWriter syncs to the disk only now and then (SYNC_INTERVAL_S), but every line is in the files (the
+    operating system's) as soon as write returns: what a killed run leaves is every finished frame."""
+    from yolopoint_ros.data.poses import TrajectoryWriter, times_path_for
+
+    poses = drive(np.random.default_rng(5), 30)
+    path = tmp_path / "live.txt"
+    writer = TrajectoryWriter(path)
+    for i, T in enumerate(poses):
+        writer.write(T, 0.1 * i)
+        assert len(read_poses(path)) == i + 1  # read by another file object, before any sync or close
+    np.testing.assert_allclose(read_poses(path), poses, rtol=1e-8, atol=1e-6)
+    assert len(times_path_for(path).read_text().splitlines()) == len(poses)
+    writer.close()
+    writer.close()
+    np.testing.assert_allclose(read_poses(path), poses, rtol=1e-8, atol=1e-6)
 
 
 def test_a_run_that_dropped_frames_is_paired_with_ground_truth_by_stamp(tmp_path, capsys):

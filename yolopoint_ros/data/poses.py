@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 from typing import BinaryIO
 
@@ -44,11 +45,18 @@ def times_path_for(trajectory_path: str | os.PathLike) -> Path:
     return path.with_name(f"{path.stem}_times{path.suffix or '.txt'}")
 
 
-class TrajectoryWriter:
-    """Appends one KITTI pose line per frame, and its stamp to times_path_for(path), flushing both.
+# How often TrajectoryWriter makes its lines durable (fsync): ~4 ms per file on this machine's disk, 8 ms per frame
+# when it was done for every line, in the node's VO thread and in vo_offline's loop (bench/README.md, issue 14).
+SYNC_INTERVAL_S = 1.0
 
-    A killed run keeps every finished frame; the stamps let an evaluation pair poses with ground truth
-    even when frames were dropped. A write that fails (full disk) is undone, so the files never end in a cut line.
+
+class TrajectoryWriter:
+    """Appends one KITTI pose line per frame, and its stamp to times_path_for(path), each line written out at once.
+
+    A killed run keeps every finished frame (each line reaches the operating system when it is written); the
+    files are synced to the disk at most every SYNC_INTERVAL_S and on close, so a power cut loses at most that
+    last second. The stamps let an evaluation pair poses with ground truth even when frames were dropped. A write
+    that fails (full disk) is undone, so the files never end in a cut line.
     """
 
     def __init__(self, path: str | os.PathLike):
@@ -58,6 +66,7 @@ class TrajectoryWriter:
         # Unbuffered: each line reaches the file at once, and a failed one can be cut off again.
         self._file: BinaryIO = open(self.path, "wb", buffering=0)  # noqa: SIM115 (lives as long as the writer)
         self._times: BinaryIO = open(self.times_path, "wb", buffering=0)  # noqa: SIM115
+        self._synced_at = time.monotonic()
 
     def write(self, T_world_cam: np.ndarray, stamp_s: float) -> None:
         if not np.all(np.isfinite(T_world_cam)) or not np.isfinite(stamp_s):
@@ -70,16 +79,30 @@ class TrajectoryWriter:
                 data = memoryview(line.encode())
                 while data:
                     data = data[file.write(data):]
-                os.fsync(file.fileno())
             except OSError as exc:
                 for (undone, _), end in zip(lines, ends, strict=True):
                     os.ftruncate(undone.fileno(), end)
                     undone.seek(end)
                 raise OSError(exc.errno, exc.strerror, file.name) from exc
+        if time.monotonic() - self._synced_at >= SYNC_INTERVAL_S:
+            self._sync()
+
+    def _sync(self) -> None:
+        for file in (self._times, self._file):
+            try:
+                os.fsync(file.fileno())
+            except OSError as exc:
+                raise OSError(exc.errno, exc.strerror, file.name) from exc
+        self._synced_at = time.monotonic()
 
     def close(self) -> None:
-        self._file.close()
-        self._times.close()
+        if self._file.closed:
+            return
+        try:
+            self._sync()
+        finally:
+            self._file.close()
+            self._times.close()
 
     def __enter__(self) -> TrajectoryWriter:
         return self
