@@ -8,9 +8,11 @@ this process; the node's own receive-to-publish p50/p95 comes from /diagnostics.
 interpreter; DDS stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) in its own domain.
 
     python bench/bench_node.py [--frames 40] [--frontends orb yolopoint] [--modes mono stereo]
-                               [--backend NAME] [--baseline-source DIR]
+                               [--backend NAME] [--baseline-source DIR] [--write-trajectory]
 
 --backend NAME runs YOLOPoint with that network backend (e.g. openvino_bf16) in vo_offline and the node alike.
+
+--write-trajectory makes the node write its trajectory file (trajectory_file, as `make demo` does).
 
 --baseline-source DIR also runs the node of another checkout (e.g. `git worktree add DIR <commit>`) on the same
 bag, right after this tree's, and prints this tree's node fps as a ratio of the baseline's.
@@ -138,9 +140,11 @@ def play(bag: Path, probe: Probe, rate: float, frames: int, mode: str) -> dict[s
             "node_p95": float(probe.diagnostics.get("latency_p95_ms", "nan"))}
 
 
-def start_node(frontend: list[str], mode: str, log: Path, source: Path, backend: str | None) -> subprocess.Popen:
-    """vo_node of the checkout at `source` (its package and its config/)."""
+def start_node(frontend: list[str], mode: str, log: Path, source: Path, backend: str | None,
+               trajectory: Path | None) -> subprocess.Popen:
+    """vo_node of the checkout at `source` (its package and its config/), writing `trajectory` when given."""
     params = ["-p", f"yolopoint.backend:={backend}"] if backend else []
+    params += ["-p", f"trajectory_file:={trajectory}"] if trajectory else []
     for flag, value in zip(frontend[::2], frontend[1::2], strict=True):
         params += ["-p", f"{flag.lstrip('-')}:={value}"]
     remaps = [arg for key, topic in TOPICS.items() for name in NODE_INPUTS[key] for arg in ("-r", f"{name}:={topic}")]
@@ -173,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backend", help="YOLOPoint's network backend (yolopoint.backend), e.g. openvino_bf16")
     parser.add_argument("--baseline-source", type=Path,
                         help="another checkout whose node runs on the same bag, for a same-run comparison")
+    parser.add_argument("--write-trajectory", action="store_true",
+                        help="the node writes its trajectory file (trajectory_file), as make demo does")
     args = parser.parse_args(argv)
     sources = [("", SOURCE)] + ([(" (baseline)", args.baseline_source.resolve())] if args.baseline_source else [])
     print(f"machine: {machine_description()}")
@@ -192,8 +198,9 @@ def main(argv: list[str] | None = None) -> int:
                 for mode, (suffix, source) in itertools.product(args.modes, sources):
                     backend = args.backend if name == "yolopoint" else None
                     offline = offline_fps(str(sequence.path), frontend, mode, out, backend)
-                    node = start_node(frontend, mode, out / f"node_{name}_{mode}{suffix.strip(' ()')}.log", source,
-                                      backend)
+                    run = f"node_{name}_{mode}{suffix.strip(' ()')}"
+                    node = start_node(frontend, mode, out / f"{run}.log", source, backend,
+                                      out / f"{run}.txt" if args.write_trajectory else None)
                     try:
                         camera_rate = play(bag, probe, 1.0, args.frames, mode)
                         overload = max(args.overload * offline / KITTI_HZ, 1.0)
