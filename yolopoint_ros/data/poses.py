@@ -45,7 +45,7 @@ def times_path_for(trajectory_path: str | os.PathLike) -> Path:
     return path.with_name(f"{path.stem}_times{path.suffix or '.txt'}")
 
 
-# How often TrajectoryWriter makes its lines durable (fsync): ~4 ms per file on this machine's disk, 8 ms per frame
+# How often TrajectoryWriter makes its lines durable (fsync): ~4 ms per file on this machine's disk, 7 ms per frame
 # when it was done for every line, in the node's VO thread and in vo_offline's loop (bench/README.md, issue 14).
 SYNC_INTERVAL_S = 1.0
 
