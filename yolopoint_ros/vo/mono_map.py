@@ -38,6 +38,10 @@ _DISAGREEMENT_DEG = 0.4
 # A re-initialisation's rotation may differ from the lost frames' steps since its keyframe by this much per frame
 # (measured on urban seed 51: those steps err 0.1-0.4 deg each; a wrong re-initialisation was 6.4 deg off over 3).
 _REINIT_ROTATION_DEG_PER_FRAME = 1.0
+# A lost frame's two-view motion may turn this much away from the previous frame's step; beyond, the previous step
+# (constant velocity) is taken. The synthetic ego's turn rate changes by at most 2.62 deg per frame (urban 0, 3, 7, 51,
+# 81, highway 2, 5, 52); urban s81's lost frames, one frame's parallax below 0.5 deg, gave wrong motions 10.9 deg.
+_LOST_ROTATION_CHANGE_DEG = 4.0
 
 
 @dataclass(frozen=True)
@@ -135,7 +139,8 @@ class MonoMap:
     def reset(self) -> None:
         """Forget the map and the scale: the next frame becomes the reference of a first initialisation."""
         self._T_map_cam = np.eye(4)
-        self._last_step = np.eye(4)
+        self._last_step = np.eye(4)  # the last tracked (OK or WEAK) step
+        self._previous_step = np.eye(4)  # the previous frame's step, whatever its state
         self._keyframe: _Keyframe | None = None
         self._tracks = _Tracks.empty(0)
         self._previous: tuple[Features, np.ndarray] | None = None  # the last frame's keypoints and track ids
@@ -337,18 +342,19 @@ class MonoMap:
 
     def _lost_step(self, features: Features, temporal: Matches) -> np.ndarray:
         """The step of a frame that no map places (after a loss; identity before the first initialisation): the
-        last two frames' two-view motion at any parallax, at the last tracked step's length, or without one
-        the last tracked step (constant velocity). Its rotation holds where the parallax is too short to fix
-        its translation's direction: urban seed 51, a turn starting, constant velocity 1.3–1.9° off per
-        frame, the pair's motion 0.1–0.4°."""
+        last two frames' two-view motion at any parallax, at the last tracked step's length, or, without one or
+        where it turns more than _LOST_ROTATION_CHANGE_DEG away from it, the previous frame's step (constant
+        velocity). Its rotation holds where the parallax is too short to fix its translation's direction: urban
+        seed 51, a turn starting, constant velocity 1.3–1.9° off per frame, the pair's motion 0.1–0.4°; but on a
+        one-frame pair with under 0.5° of parallax RANSAC may settle on a motion that turns 10° (urban s81)."""
         if not self._ever_initialized:
             return np.eye(4)
         assert self._previous is not None
         previous = self._previous[0]
         found = initialize_two_view(previous.keypoints_px[temporal.index_a], features.keypoints_px[temporal.index_b],
                                     self.camera, self.config, min_parallax_deg=0.0)
-        if found is None:
-            return self._last_step
+        if found is None or _rotation_deg(found.T_ref_cur, self._previous_step) > _LOST_ROTATION_CHANGE_DEG:
+            return self._previous_step
         step = found.T_ref_cur.copy()
         step[:3, 3] *= np.linalg.norm(self._last_step[:3, 3])
         return step
@@ -401,7 +407,7 @@ class MonoMap:
         state = TrackingState.OK if len(inliers) >= config.min_inliers else TrackingState.WEAK
         step = self._advance(state, T_map_cur, inliers, tracks, features, track_ids, restarted)
         # The constant-velocity guess is one frame's share of the baseline, which may span several frames.
-        self._last_step = _fraction(T_ref_cur, 1.0 / (self._frames - keyframe.frame))
+        self._last_step = self._previous_step = _fraction(T_ref_cur, 1.0 / (self._frames - keyframe.frame))
         return step
 
     def _lose(self, features: Features, track_ids: np.ndarray, lost_step: np.ndarray) -> MonoStep:
@@ -418,6 +424,7 @@ class MonoMap:
         T_prev_cam = invert_transform(self._T_map_cam) @ T_map_cur
         if state in (TrackingState.OK, TrackingState.WEAK):
             self._last_step = T_prev_cam
+        self._previous_step = T_prev_cam
         self._T_map_cam = T_map_cur
         self._tracks = tracks
         self._previous = (features, track_ids)
