@@ -1,7 +1,8 @@
 """Mono VO with one scale on short synthetic drives: the scale holds over 60 frames of `urban` and of `highway`
 (full size, the bundled YOLOPoint-N), a standstill or a pure rotation at the start initialises no motion (620×188,
-ORB), a two-view motion that turns the travel away from the last steps' is not taken, and a black frame gives LOST,
-a re-initialisation and a reported scale restart, never NaN."""
+ORB), a two-view motion that turns the travel away from the last steps' is not taken, a black frame gives LOST,
+a re-initialisation and a reported scale restart, never NaN, and a loss inside a turn re-initialises no wrong
+rotation."""
 
 import dataclasses
 
@@ -155,3 +156,31 @@ def test_a_black_frame_is_lost_then_mono_reinitialises_and_reports_the_scale_res
     # The odometry goes on through the gap: no jump back to the origin, forward motion afterwards.
     z = np.array([r.T_world_cam[2, 3] for r in results])
     assert np.all(np.diff(z[black - 5:]) > 0)
+
+
+def test_a_loss_inside_a_turn_takes_no_wrong_rotation_from_the_lost_frames_or_the_reinitialisation(tmp_path,
+                                                                                                    yolopoint):
+    # Frames 100-129 of urban seed 81 (a development world): at 117 the ego starts a 1.84°/frame turn while a
+    # truck, its keypoints dropped as dynamic, hides the map's points (13 of the 34 in view stay visible, 5 are
+    # matched right): LOST. The one-frame pairs after it have under 0.5° of parallax, and RANSAC settles on some
+    # that turn 8-11°; taken as a lost step, that also passed the re-initialisation's check, which compared it with
+    # itself (measured before: 4.61° off at the re-initialisation, 0.74-1.73° after it on the map it built; now the
+    # lost frames keep the previous step, 1.83° off at the turn's start, and from the re-initialisation 0.10-0.27°).
+    world = build_world("urban", 81, 300, (1241, 376))
+    first, last = 100, 130
+    scene = dataclasses.replace(world.scene, actors=[dataclasses.replace(actor, poses=actor.poses[first:last])
+                                                     for actor in world.scene.actors])
+    write_world(dataclasses.replace(world, scene=scene, poses=world.poses[first:last], gains=world.gains[first:last]),
+                tmp_path)
+    sequence = KittiSequence(tmp_path / "sequences" / "00")
+    vo = VisualOdometry(yolopoint, sequence.camera, VOConfig(mode="mono"))
+    results = [vo.process(kitti_frame(sequence, i, stereo=False)) for i in range(len(sequence))]
+    lost = [i for i, r in enumerate(results) if r.state is TrackingState.LOST]
+    restarts = [i for i, r in enumerate(results) if r.scale_restarted]
+    assert lost and len(restarts) == 1 and lost[0] < restarts[0]
+    assert all(r.state in TRACKED for r in results[restarts[0]:])
+    errors = np.array([np.degrees(np.linalg.norm(rotation_vector(true[:3, :3].T @ r.T_prev_cam[:3, :3])))
+                       for true, r in zip(np.linalg.inv(sequence.poses[:-1]) @ sequence.poses[1:], results[1:],
+                                          strict=True)])
+    assert errors.max() < 2.0
+    assert errors[restarts[0] - 1:].max() < 1.0
