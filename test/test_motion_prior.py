@@ -14,6 +14,7 @@ import pytest
 from synthetic_world import render
 
 from yolopoint_ros.data.kitti import KittiSequence
+from yolopoint_ros.geometry import rotation_vector
 from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
@@ -75,3 +76,39 @@ def test_the_bound_grows_with_the_frame_interval(bundled_frontend, highway, weak
     slow = run(bundled_frontend, highway, frames(highway, time_scale=10.0), min_inliers=ALL_WEAK,
                max_acceleration_mps2=A_MAX)
     assert np.array_equal(slow[-1].T_prev_cam, weak_off[-1].T_prev_cam)
+
+
+def dropped(highway: KittiSequence, images: str) -> list[Frame]:
+    """Frames 0-3, then, two frame intervals after frame 3 (frame 4 dropped, as a node behind the camera drops it),
+    frame 3's images again ('again': the camera seems to stand still) or black ones ('black': a covered lens,
+    no keypoints, so the frame is LOST)."""
+    seen = [kitti_frame(highway, i) for i in range(4)]
+    last = seen[-1]
+    left, right = (last.left, last.right) if images == "again" else (np.zeros_like(last.left),
+                                                                      np.zeros_like(last.right))
+    return [*seen, Frame(last.stamp_s + 2 * (last.stamp_s - seen[-2].stamp_s), left, right, index=5)]
+
+
+def test_a_lost_frame_after_a_dropped_one_guesses_the_step_over_both_intervals(bundled_frontend, highway):
+    sequence = dropped(highway, "black")
+    on_time = [*sequence[:-1], dataclasses.replace(sequence[-1], stamp_s=sequence[-2].stamp_s + 0.1)]
+    late, prompt = (run(bundled_frontend, highway, frames) for frames in (sequence, on_time))
+    assert late[-1].state is TrackingState.LOST and prompt[-1].state is TrackingState.LOST
+    last_step = late[-2].T_prev_cam
+    assert length(last_step) > 2.0
+    # One interval later the guess is the last step as it was; two intervals later, its twist doubled.
+    assert np.array_equal(prompt[-1].T_prev_cam, last_step)
+    np.testing.assert_allclose(late[-1].T_prev_cam[:3, 3], 2 * last_step[:3, 3], rtol=1e-12)
+    np.testing.assert_allclose(rotation_vector(late[-1].T_prev_cam[:3, :3]), 2 * rotation_vector(last_step[:3, :3]),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_the_prediction_spans_the_frame_interval(bundled_frontend, highway):
+    # 100 m/s² bounds a 0.2 s step at 4 m from the prediction: the standstill the repeated images give lies 4.8 m from
+    # two ~2.4 m steps (the prediction over both intervals) and is refused; it would pass against one step (2.4 m).
+    results = run(bundled_frontend, highway, dropped(highway, "again"), min_inliers=ALL_WEAK,
+                  max_acceleration_mps2=100.0)
+    prior = np.array([result.T_prev_cam[:3, 3] for result in results[1:-1]])
+    assert (np.linalg.norm(prior, axis=1) > 2.0).all()
+    assert results[-1].state in (TrackingState.WEAK, TrackingState.LOST)
+    assert np.linalg.norm(2 * prior - results[-1].T_prev_cam[:3, 3], axis=1).min() <= 100.0 * 0.2 ** 2 + 1e-6

@@ -1,5 +1,6 @@
 """Geometry shared by every layer: 4×4 transforms, the pose of a 3×4 projection, cross-product matrices, rotation
-<-> quaternion / rotation vector / roll-pitch-yaw, slerp, the adjoint, homography warps."""
+<-> quaternion / rotation vector / roll-pitch-yaw, a motion scaled at constant velocity, slerp, the adjoint,
+homography warps."""
 
 from __future__ import annotations
 
@@ -92,6 +93,26 @@ def rotation_vector(R: np.ndarray) -> np.ndarray:
     angle = 2.0 * np.arctan2(sin_half, q[3])
     # angle / sin(angle / 2) -> 2 as the angle -> 0
     return q[:3] * (angle / sin_half if sin_half > 1e-12 else 2.0 / q[3])
+
+
+def rotation_from_vector(rotation_vector_rad: np.ndarray) -> np.ndarray:
+    """Axis · angle (rad) -> 3×3 rotation, through the quaternion (the inverse of rotation_vector)."""
+    v = np.asarray(rotation_vector_rad, dtype=float)
+    angle = float(np.linalg.norm(v))
+    # sin(angle / 2) / angle -> 1 / 2 as the angle -> 0
+    return rotation_from_quaternion([*(v * (np.sin(angle / 2.0) / angle if angle > 1e-12 else 0.5)),
+                                     np.cos(angle / 2.0)])
+
+
+def scaled_motion(T: np.ndarray, fraction: float) -> np.ndarray:
+    """The motion `fraction` of the rigid motion T at constant velocity: its rotation vector and translation scaled
+    (a copy of T for fraction 1)."""
+    if fraction == 1.0:
+        return T.copy()
+    out = np.eye(4)
+    out[:3, :3] = rotation_from_vector(rotation_vector(T[:3, :3]) * fraction)
+    out[:3, 3] = T[:3, 3] * fraction
+    return out
 
 
 def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -74,7 +74,8 @@ class VOConfig:
     pnp_confidence: float = 0.999
     # Stereo: the motion prior check (0 = off). A WEAK PnP step (fewer than min_inliers inliers) whose translation lies
     # farther than max_acceleration_mps2·dt² (dt: the frame interval from the stamps) from the constant-velocity
-    # prediction (of the last 3 good steps, the one with the medoid translation) is one the platform cannot make,
+    # prediction (of the last 3 good steps, each scaled to this frame's interval dt, the one with the medoid
+    # translation) is one the platform cannot make,
     # most likely fitted to a moving object the boxes missed: the step is refined from the prediction on the
     # correspondences that fit it instead, and the frame is LOST with the constant-velocity guess when fewer than
     # lost_inliers do or the refinement leaves the bound. [0, 1e4] m/s². 130 (1.3 m per step at 10 Hz): above the
@@ -109,7 +110,9 @@ class VOConfig:
     # PnP pose jointly with its map points on their reprojection errors (a Cauchy scale of mono_reprojection_px)
     # here, in the previous frame and in their tracks' first views.
     mono_local_refinement: bool = True
-    # On LOST: 'constant_velocity' repeats the last good step, 'identity' stands still.
+    # On LOST: 'constant_velocity' repeats the last good step (stereo: scaled to this frame's interval, its rotation
+    # vector and translation times dt / the step's dt, as a node that drops frames makes steps of 2-3 intervals),
+    # 'identity' stands still.
     lost_motion: str = "constant_velocity"
     # Step covariance at reference_inliers inliers: sigma of translation (m, > 0) and rotation (deg, > 0);
     # it scales with reference_inliers / inliers. A LOST step's sigmas are the guessed step's own length and

@@ -13,7 +13,7 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
-from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.geometry import invert_transform, scaled_motion
 from yolopoint_ros.vo.box_motion import static_boxes, stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes, keypoints_in_each_box
@@ -78,6 +78,23 @@ class _StaticBoxes:
 
 # The motion prior check predicts from the last this many good steps (their medoid translation's step).
 PRIOR_STEPS = 3
+# Frame intervals this close (relative) count as equal: a good step predicts the next one as it is.
+SAME_INTERVAL = 1e-6
+
+
+@dataclass(frozen=True)
+class _GoodStep:
+    """An OK or WEAK step and the frame interval it spans (s; 0: unknown, the stamps did not advance)."""
+
+    T_prev_cam: np.ndarray
+    interval_s: float
+
+    def over(self, interval_s: float) -> np.ndarray:
+        """The step at constant velocity over interval_s (as it is where either interval is unknown or they are
+        equal): a node that drops frames makes steps of 2-3 frame intervals."""
+        if self.interval_s <= 0 or interval_s <= 0 or abs(interval_s / self.interval_s - 1) <= SAME_INTERVAL:
+            return self.T_prev_cam.copy()
+        return scaled_motion(self.T_prev_cam, interval_s / self.interval_s)
 
 
 class VisualOdometry:
@@ -104,7 +121,7 @@ class VisualOdometry:
     def reset(self) -> None:
         """Forget the trajectory and the tracked keypoints: the next frame becomes the new origin."""
         self._T_world_cam = np.eye(4)
-        self._good_steps: list[np.ndarray] = []  # the last PRIOR_STEPS good (OK or WEAK) steps, oldest first
+        self._good_steps: list[_GoodStep] = []  # the last PRIOR_STEPS good (OK or WEAK) steps, oldest first
         self._previous_stamp_s: float | None = None
         self._previous: _Tracked | None = None
         self._previous_dynamic: _Dynamic | None = None
@@ -127,6 +144,7 @@ class VisualOdometry:
         if not stereo:
             self._check_step_length(gt_step_length_m)
         timings: dict[str, float] = {}
+        interval_s = 0.0 if self._previous_stamp_s is None else max(frame.stamp_s - self._previous_stamp_s, 0.0)
 
         start = time.perf_counter()
         images = [frame.left, frame.right] if stereo else [frame.left]
@@ -159,7 +177,7 @@ class VisualOdometry:
         else:
             points_prev = self._points_of(temporal)
             state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, points_prev, temporal.index_b,
-                                                                max_step_change_m=self._step_change_bound(frame.stamp_s))
+                                                                interval_s)
             scale_restarted = False
         timings["pose"] = _elapsed_ms(start)
 
@@ -177,7 +195,7 @@ class VisualOdometry:
                 left = left.joined(self._rectified(rejoining, 0))
                 points_cam = np.concatenate([points_cam, dynamic_points[found.rejoin]])
                 state, step, inlier_keypoints = self._estimate_step(
-                    left.keypoints_px, np.concatenate([points_prev, found.points_prev]), index_cur, step)
+                    left.keypoints_px, np.concatenate([points_prev, found.points_prev]), index_cur, interval_s, step)
                 track_ids = np.concatenate([track_ids, self._tracks.assign(len(rejoining), found.track_ids_prev,
                                                                            found.matches)])
                 num_matches += len(found.matches)
@@ -191,7 +209,7 @@ class VisualOdometry:
             inlier_mask[inlier_keypoints] = True
 
         if state in (TrackingState.OK, TrackingState.WEAK):
-            self._good_steps = [*self._good_steps[1 - PRIOR_STEPS:], step]
+            self._good_steps = [*self._good_steps[1 - PRIOR_STEPS:], _GoodStep(step, interval_s)]
         self._previous_stamp_s = frame.stamp_s
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
@@ -345,16 +363,18 @@ class VisualOdometry:
         return np.zeros((0, 3)) if self._previous is None else self._previous.points_cam[temporal.index_a]
 
     def _estimate_step(self, keypoints_px: np.ndarray, points_prev: np.ndarray, index_cur: np.ndarray,
-                       initial_T_prev_cam: np.ndarray | None = None, max_step_change_m: float = np.inf,
+                       interval_s: float, initial_T_prev_cam: np.ndarray | None = None,
                        ) -> tuple[TrackingState, np.ndarray, np.ndarray]:
-        """(state, T_prev_cam, the indices of the keypoints that are the estimate's inliers) of this stereo frame
-        from its correspondences: the previous frame's points (NaN rows: none) seen at keypoints_px[index_cur],
-        by PnP RANSAC, or refined from initial_T_prev_cam; a LOST step is the configured guess. A RANSAC step that
-        is WEAK and lies farther than max_step_change_m from the prediction goes through the motion prior check."""
+        """(state, T_prev_cam, the indices of the keypoints that are the estimate's inliers) of this stereo frame,
+        interval_s after the previous one, from its correspondences: the previous frame's points (NaN rows: none)
+        seen at keypoints_px[index_cur], by PnP RANSAC, or refined from initial_T_prev_cam; a LOST step is the
+        configured guess. A RANSAC step that is WEAK and lies farther from the prediction than the platform can move
+        in interval_s goes through the motion prior check."""
         no_inliers = np.zeros(0, np.int64)
         if self._previous is None:
             return TrackingState.INITIALIZING, np.eye(4), no_inliers
         config = self.config
+        max_step_change_m = self._step_change_bound(interval_s)
         estimate: MotionEstimate | None = None
         has_depth = np.isfinite(points_prev).all(axis=1)
         used = index_cur[has_depth]  # the current keypoints of the correspondences given to PnP
@@ -362,42 +382,43 @@ class VisualOdometry:
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
                                     initial_T_prev_cam, regrow_consensus=True)
         if estimate is not None and initial_T_prev_cam is None and estimate.num_inliers < config.min_inliers \
-                and self._implausible(estimate.T_prev_cam, max_step_change_m):
+                and self._implausible(estimate.T_prev_cam, interval_s, max_step_change_m):
             # A weak step the platform cannot make: most likely fitted to a moving object the boxes missed (a van
             # moving with the camera), whose points lie off the prediction, so the step is estimated again from the
             # prediction on the correspondences that fit it. A step with min_inliers inliers is trusted as it is.
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
-                                    self._prediction())
+                                    self._prediction(interval_s))
             # refined back onto the object: no step to trust
-            if estimate is not None and self._implausible(estimate.T_prev_cam, max_step_change_m):
+            if estimate is not None and self._implausible(estimate.T_prev_cam, interval_s, max_step_change_m):
                 estimate = None
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
-            return TrackingState.LOST, self._lost_guess(), inliers
+            return TrackingState.LOST, self._lost_guess(interval_s), inliers
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
         return state, estimate.T_prev_cam, inliers
 
-    def _step_change_bound(self, stamp_s: float) -> float:
-        """How far (m) this frame's step may lie from the constant-velocity prediction: max_acceleration_mps2·dt²
+    def _step_change_bound(self, interval_s: float) -> float:
+        """How far (m) a step of interval_s may lie from the constant-velocity prediction: max_acceleration_mps2·dt²
         (inf: the check is off, no step was estimated yet, or the stamps do not advance)."""
         a_max = self.config.max_acceleration_mps2
-        if a_max == 0 or not self._good_steps or self._previous_stamp_s is None:
+        if a_max == 0 or not self._good_steps or interval_s <= 0:
             return np.inf
-        dt = stamp_s - self._previous_stamp_s
-        return a_max * dt * dt if dt > 0 else np.inf
+        return a_max * interval_s * interval_s
 
-    def _prediction(self) -> np.ndarray:
-        """The motion prior check's constant-velocity prediction: of the last PRIOR_STEPS good steps, the one whose
-        translation is nearest the others' (one wrong step, trusted for its inliers, does not become the prior)."""
-        translations = np.array([step[:3, 3] for step in self._good_steps])
+    def _prediction(self, interval_s: float) -> np.ndarray:
+        """The motion prior check's constant-velocity prediction over interval_s: of the last PRIOR_STEPS good
+        steps, each over interval_s, the one whose translation is nearest the others' (one wrong step, trusted for its
+        inliers, does not become the prior)."""
+        steps = [good.over(interval_s) for good in self._good_steps]
+        translations = np.array([step[:3, 3] for step in steps])
         spread = np.linalg.norm(translations[:, None] - translations[None], axis=2).sum(axis=1)
-        return self._good_steps[int(np.argmin(spread))]
+        return steps[int(np.argmin(spread))]
 
-    def _implausible(self, T_prev_cam: np.ndarray, max_step_change_m: float) -> bool:
+    def _implausible(self, T_prev_cam: np.ndarray, interval_s: float, max_step_change_m: float) -> bool:
         """The step's translation is farther from the constant-velocity prediction than the platform can move."""
         if not np.isfinite(max_step_change_m):
             return False
-        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction()[:3, 3]) > max_step_change_m)
+        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction(interval_s)[:3, 3]) > max_step_change_m)
 
     def _pool(self, temporal: Matches) -> tuple[Features, np.ndarray, np.ndarray]:
         """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
@@ -457,9 +478,11 @@ class VisualOdometry:
         points_cam = mono.points_map @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
         return mono.state, step, mono.inliers, points_cam
 
-    def _lost_guess(self) -> np.ndarray:
-        constant_velocity = self.config.lost_motion == "constant_velocity" and self._good_steps
-        return (self._good_steps[-1] if constant_velocity else np.eye(4)).copy()
+    def _lost_guess(self, interval_s: float) -> np.ndarray:
+        """A LOST step: the last good step over interval_s (constant_velocity), or standing still (identity)."""
+        if self.config.lost_motion == "constant_velocity" and self._good_steps:
+            return self._good_steps[-1].over(interval_s)
+        return np.eye(4)
 
     def _check_step_length(self, gt_step_length_m: float | None) -> None:
         """Mono with scale_source 'gt' needs the ground-truth length of every step."""
