@@ -67,9 +67,10 @@ yolopoint_vo:
     # stereo: detect objects in the right image too; false: its keypoints only, masked through the left
     # image's dynamic keypoints carried over from the previous frame (faster)
     stereo_right_boxes: true
-    # stereo, model boxes: a left keypoint matching one that was dynamic in the previous frame stays dynamic (a
-    # vehicle the boxes miss while tracked; always on with stereo_right_boxes false)
-    dynamic_carry_over: false
+    # stereo, model boxes: a left keypoint matching one that was dynamic in the previous frame on a near vehicle (a
+    # box half the image tall) stays dynamic (a truck beside the camera its box cuts or misses, while tracked; always
+    # on with stereo_right_boxes false)
+    dynamic_carry_over: true
     # PnP RANSAC reprojection threshold
     pnp_reprojection_px: 1.0
     # PnP RANSAC iterations

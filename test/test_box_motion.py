@@ -160,3 +160,17 @@ def test_with_the_carry_over_the_model_boxes_found_static_are_parked_vehicles(ur
             assert keypoints_in_boxes(result.features.keypoints_px, box[None], 0.0).any()
             found += 1
     assert found >= 3, found  # measured: 8 boxes found static over the 8 frames (7 before the AP3P PnP)
+
+
+def test_only_a_near_vehicles_keypoints_are_carried_over(urban, bundled_frontend):
+    """The carry-over (the default, the model's boxes) takes over keypoints only from boxes at least half the image
+    tall: here every box is 100-185 px of 376 (the parked and moving cars ahead and beside), so nothing is carried."""
+    results = run(urban, bundled_frontend, box_source="model")
+    carried = []  # per frame: the dynamic keypoints outside every dynamic box of the frame, i.e. carried over
+    for result in results:
+        boxes = result.boxes[result.dynamic_box_mask]
+        assert len(boxes) and (boxes[:, 3] - boxes[:, 1] < 0.5 * urban.camera.height).all()
+        carried.append(int((~keypoints_in_boxes(result.dynamic_keypoints_px, boxes, MARGIN_PX)).sum()))
+    assert sum(len(result.dynamic_keypoints_px) for result in results) > 1000
+    # measured: none; carrying over every vehicle's keypoints (before the near rule) carried 12-28 a frame
+    assert carried == [0] * FRAMES, carried

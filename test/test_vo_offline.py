@@ -33,7 +33,7 @@ def test_stereo_run_writes_trajectory_and_timings_and_says_what_it_used(wall_seq
     out = capsys.readouterr()
     assert "frontend orb," in out.out
     assert "mode stereo" in out.out and "scale source: stereo baseline (metric)" in out.out
-    assert "box motion check on, motion prior 130 m/s², carry-over off" in out.out  # the defaults, stated
+    assert "box motion check on, motion prior 130 m/s², carry-over on" in out.out  # the defaults, stated
     assert f"{WALL_FRAMES}/{WALL_FRAMES} frames" in out.err  # the progress bar
     poses = read_poses(trajectory)
     assert poses.shape == (WALL_FRAMES, 4, 4)
@@ -50,9 +50,8 @@ def test_gt_boxes_remove_keypoints_and_frames_select_a_range(wall_sequence, tmp_
     trajectory, timings = tmp_path / "traj.txt", tmp_path / "timings.csv"
     assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--frontend", "orb",
                  "--boxes", "gt", "--frames", "2:6", "--no-progress", "--no-box-motion-check",
-                 "--no-motion-prior", "--carry-over"]) == 0
-    # the carry-over takes the model's boxes only: the gt boxes filter as without it
-    assert "box motion check off, motion prior off, carry-over on" in capsys.readouterr().out
+                 "--no-motion-prior", "--no-carry-over"]) == 0
+    assert "box motion check off, motion prior off, carry-over off" in capsys.readouterr().out
     rows = read_rows(timings)
     assert [int(row["frame"]) for row in rows] == [2, 3, 4, 5]
     assert all(int(row["dynamic_removed"]) > 20 for row in rows)

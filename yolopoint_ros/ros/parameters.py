@@ -122,7 +122,8 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("stereo_right_boxes", "stereo: detect objects in the right image too; false: its keypoints only, "
         "masked through the left image's dynamic keypoints carried over from the previous frame (faster)"),
     _vo("dynamic_carry_over", "stereo, model boxes: a left keypoint matching one that was dynamic in the previous "
-        "frame stays dynamic (a vehicle the boxes miss while tracked; always on with stereo_right_boxes false)"),
+        "frame on a near vehicle (a box half the image tall) stays dynamic (a truck beside the camera its box cuts "
+        "or misses, while tracked; always on with stereo_right_boxes false)"),
     _vo("pnp_reprojection_px", "PnP RANSAC reprojection threshold", 0.0, 50.0),
     _vo("pnp_iterations", "PnP RANSAC iterations", 10, 100000),
     _vo("pnp_confidence", "PnP RANSAC confidence", 0.0, 1.0),

@@ -66,9 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-motion-prior", action="store_true",
                         help="stereo: keep every WEAK step as PnP gives it, also one far from the constant-velocity "
                              "prediction (max_acceleration_mps2 0), as before the motion prior check")
-    parser.add_argument("--carry-over", action="store_true",
-                        help="stereo, --boxes model: a keypoint matching one that was dynamic in the previous frame "
-                             "stays dynamic (dynamic_carry_over: a truck beside the camera the boxes miss or cut)")
+    parser.add_argument("--no-carry-over", action="store_true",
+                        help="stereo, --boxes model: drop only the keypoints in this frame's boxes, also where a near "
+                             "vehicle's keypoints were dynamic in the previous frame (dynamic_carry_over false), as "
+                             "before the carry-over")
     parser.add_argument("--scale", choices=SCALE_SOURCES, default="map",
                         help="mono scale: map (fixed at initialisation, first baseline of length 1), or step "
                              "lengths from the ground-truth poses (the paper's protocol)")
@@ -117,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features,
                              parse_settings(args.yolopoint))
     config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale,
-                      box_motion_check=not args.no_box_motion_check, dynamic_carry_over=args.carry_over,
+                      box_motion_check=not args.no_box_motion_check, dynamic_carry_over=not args.no_carry_over,
                       **({"max_acceleration_mps2": 0.0} if args.no_motion_prior else {}))
     vo = VisualOdometry(frontend, sequence.camera, config)
     scale = {"stereo": "stereo baseline (metric)", "gt": "ground-truth step lengths",

@@ -58,16 +58,17 @@ class VOConfig:
     # the dynamic left keypoints too, so the right image's object keypoints pair with them and are dropped
     # (bench/README.md: better on `alongside` and `highway`, worse on `urban` seed 0).
     stereo_right_boxes: bool = True
-    # Stereo, the model's boxes: the carry-over (always on with stereo_right_boxes false). A left keypoint outside this
-    # frame's dynamic boxes that matches (mutual NN within 30 px) one that was dynamic in the previous frame stays
-    # dynamic, so a vehicle the detector misses, or the part of a truck beside the camera outside its box, stays
-    # masked while its keypoints are tracked; with the box motion check a carried keypoint whose own stereo point fits
-    # the motion rejoins the static set (stereo_right_boxes false alone keeps it dynamic). Off by default: `alongside`
-    # 2-4x better (with the AP3P PnP: README seed 0 11.39 -> 5.22 %, held-out seed 46 7.99 -> 3.33 %; 92-98 % of what
-    # gt boxes recover on every seed measured), but `urban` both ways (held-out seed 44 0.225 -> 0.345 %, seed 0
-    # better) and `highway` too (fresh seed 87 0.191 -> 0.278 %, seed 0 better) (docs/experiments.md, "Trucks beside
-    # the camera").
-    dynamic_carry_over: bool = False
+    # Stereo, the model's boxes: the carry-over (always on with stereo_right_boxes false) of a vehicle near the camera.
+    # A left keypoint outside this frame's dynamic boxes that matches (mutual NN within 30 px) one that was dynamic in
+    # the previous frame and on a near vehicle (in a dynamic box at least half the image tall, or carried over from
+    # one) stays dynamic, so the part of a truck beside the camera outside its box, or the truck while the detector
+    # misses it, stays masked while its keypoints are tracked; with the box motion check a carried keypoint whose own
+    # stereo point fits the motion rejoins the static set (stereo_right_boxes false alone keeps it dynamic). On by
+    # default: `alongside` 2-3x better (README seed 0 11.39 -> 5.29 %, 98 % of what gt boxes recover; dev seeds 89 /
+    # 91 %), `urban` and `highway` level or better on every development seed and README seed 0; carrying every
+    # vehicle's keypoints (before the near rule) moved `urban` both ways (docs/experiments.md, "A carry-over for near
+    # vehicles only").
+    dynamic_carry_over: bool = True
     # PnP RANSAC: reprojection threshold px (0, 50], iterations [10, 100000], confidence (0, 1).
     pnp_reprojection_px: float = 1.0
     pnp_iterations: int = 200

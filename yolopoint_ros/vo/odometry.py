@@ -32,6 +32,11 @@ from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
 
 # A dynamic keypoint is carried over to a keypoint of the next frame at most this far away (px, both axes).
 CARRY_OVER_RADIUS_PX = 30.0
+# Only the keypoints of a vehicle near the camera are carried over: in a dynamic box at least this share of the image
+# tall (a truck in the next lane is 0.6-1.0), or carried over from one that was. Lower shares carried the background
+# around farther, smaller boxes too and cost `urban` static points (docs/experiments.md, "A carry-over for near
+# vehicles only").
+NEAR_BOX_HEIGHT_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -45,11 +50,12 @@ class _Tracked:
 
 @dataclass(frozen=True)
 class _Dynamic:
-    """The previous frame's dynamic left keypoints (image pixels) and their stereo points (the box motion check's;
-    NaN rows without one, or all NaN without the check)."""
+    """The previous frame's dynamic left keypoints (image pixels), their stereo points (the box motion check's;
+    NaN rows without one, or all NaN without the check), and which of them are on a near vehicle (the carry-over's)."""
 
     features: Features
     points_cam: np.ndarray
+    near: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -61,6 +67,7 @@ class _Filtered:
     right: Features | None  # the right image's keypoints before the filter
     right_static: np.ndarray | None  # bool per right keypoint: one that `left`'s stereo matching sees
     carry_over: bool  # `left`'s stereo matching sees `dynamic` too (no right boxes)
+    near: np.ndarray  # bool per `dynamic` keypoint: in a near vehicle's box (NEAR_BOX_HEIGHT_SHARE) or carried over
 
 
 @dataclass(frozen=True)
@@ -182,6 +189,7 @@ class VisualOdometry:
         timings["pose"] = _elapsed_ms(start)
 
         features, dynamic, box_is_dynamic = filtered.left, filtered.dynamic, filtered.dynamic_box_mask
+        near = filtered.near
         num_matches = len(temporal)
         if stereo and self.config.box_motion_check:
             start = time.perf_counter()
@@ -199,7 +207,8 @@ class VisualOdometry:
                 track_ids = np.concatenate([track_ids, self._tracks.assign(len(rejoining), found.track_ids_prev,
                                                                            found.matches)])
                 num_matches += len(found.matches)
-                dynamic, dynamic_points = dynamic.subset(~found.rejoin), dynamic_points[~found.rejoin]
+                dynamic, dynamic_points, near = (dynamic.subset(~found.rejoin), dynamic_points[~found.rejoin],
+                                                 near[~found.rejoin])
             if found is not None:
                 box_is_dynamic = box_is_dynamic & ~found.static_box
             timings["filter"] += _elapsed_ms(start)
@@ -213,7 +222,7 @@ class VisualOdometry:
         self._previous_stamp_s = frame.stamp_s
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
-        self._previous_dynamic = _Dynamic(dynamic, dynamic_points)
+        self._previous_dynamic = _Dynamic(dynamic, dynamic_points, near)
         if state is TrackingState.LOST:
             covariance = lost_step_covariance(step, self.config)
         else:  # the first frame's identity step is exact by definition: give it the reference covariance
@@ -248,12 +257,12 @@ class VisualOdometry:
     def _filter(self, detected: list[Features], frame: Frame) -> _Filtered:
         """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images.
 
-        The model's boxes are carried over with dynamic_carry_over (stereo): a left keypoint that matches one that
-        was dynamic in the previous frame stays dynamic (an object the detector misses, or the part of a truck
-        outside its box, stays masked while its keypoints are tracked). A stereo pair without the right image's
-        boxes (stereo_right_boxes false) is always filtered so, and there the stereo matching sees the dynamic left
-        keypoints too, so the right image's object keypoints pair with their own partners, then are dropped with
-        them.
+        The model's boxes of a near vehicle are carried over with dynamic_carry_over (stereo): a left keypoint that
+        matches one that was dynamic and near in the previous frame stays dynamic (a truck beside the camera that the
+        detector misses, or its part outside its box, stays masked while its keypoints are tracked). A stereo pair
+        without the right image's boxes (stereo_right_boxes false) is always filtered so, and there the stereo
+        matching sees the dynamic left keypoints too, so the right image's object keypoints pair with their own
+        partners, then are dropped with them.
         """
         source = self.config.box_source
         right = detected[1] if len(detected) > 1 else None
@@ -275,29 +284,34 @@ class VisualOdometry:
         if source == "none":
             left = detected[0]
             return _Filtered(left, left.subset(np.zeros(len(left), bool)), left_boxes, box_is_dynamic, right,
-                             None if right is None else np.ones(len(right), bool), False)
+                             None if right is None else np.ones(len(right), bool), False, np.zeros(0, bool))
         margin = self.config.box_margin_px
-        drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
+        dynamic_boxes = left_boxes[box_is_dynamic]
+        drop_left = keypoints_in_boxes(detected[0].keypoints_px, dynamic_boxes, margin)
+        near_box = dynamic_boxes[:, 3] - dynamic_boxes[:, 1] >= NEAR_BOX_HEIGHT_SHARE * frame.left.shape[0]
+        near = keypoints_in_boxes(detected[0].keypoints_px, dynamic_boxes[near_box], margin)
         right_static = None
         model_pair = right is not None and source == "model"
         carry_over = model_pair and not self.config.stereo_right_boxes
         if model_pair and self.config.carries_over:
-            drop_left |= self._carried_over(detected[0], drop_left)
+            carried = self._carried_over(detected[0], drop_left)
+            drop_left |= carried
+            near |= carried
         if carry_over:
             right_static = np.ones(len(right), bool)
         elif right is not None:
             right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
             right_static = ~keypoints_in_boxes(right.keypoints_px, right_boxes[right_dynamic], margin)
         return _Filtered(detected[0].subset(~drop_left), detected[0].subset(drop_left), left_boxes, box_is_dynamic,
-                         right, right_static, carry_over)
+                         right, right_static, carry_over, near[drop_left])
 
     def _carried_over(self, left: Features, in_boxes: np.ndarray) -> np.ndarray:
         """Bool per left keypoint outside the boxes: it matches (mutual NN among the pairs within
-        CARRY_OVER_RADIUS_PX) one that was dynamic in the previous frame."""
+        CARRY_OVER_RADIUS_PX) one that was dynamic, on a near vehicle, in the previous frame."""
         carried = np.zeros(len(left), bool)
-        if self._previous_dynamic is None or len(self._previous_dynamic.features) == 0 or in_boxes.all():
+        if self._previous_dynamic is None or not self._previous_dynamic.near.any() or in_boxes.all():
             return carried
-        previous = self._previous_dynamic.features
+        previous = self._previous_dynamic.features.subset(self._previous_dynamic.near)
         outside = np.flatnonzero(~in_boxes)
         current = left.subset(outside)
         before, now = previous.keypoints_px, current.keypoints_px
