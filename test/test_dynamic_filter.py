@@ -115,8 +115,8 @@ def test_an_object_the_left_boxes_miss_for_a_frame_stays_masked(alongside, resul
             & ~keypoints_in_boxes(result.dynamic_keypoints_px, boxes, 5.0)
         if static.sum() + carried.sum() >= 20:
             missed.append(carried.sum() / (static.sum() + carried.sum()))
-    # measured: 2 such frames (2 and 13, where the boxes lose the truck's near half), 73 and 57 % carried (73 and
-    # 55 % with the right image's own boxes and dynamic_carry_over); with neither nothing is carried: all are static
+    # measured: 2 such frames (2 and 13, where the boxes lose the truck's near half), 73 and 55 % carried (73 and
+    # 57 % with the right image's own boxes and dynamic_carry_over); with neither nothing is carried: all are static
     assert missed and min(missed) >= 0.4, missed
 
 
@@ -135,6 +135,6 @@ def test_the_box_motion_check_gives_the_carried_background_back(alongside, bundl
     without_check = background_carried(alongside, run_vo(alongside, bundled_frontend, dynamic_carry_over=True,
                                                       box_motion_check=False))
     with_check = background_carried(alongside, carry_over_run)
-    # measured: 291 carried background keypoints over the 14 frames with the check, 478 without it (each carried one
-    # that fits the motion rejoins the static set)
+    # measured: 125 carried background keypoints over the 14 frames with the check, 271 without it (each carried one
+    # that fits the motion rejoins the static set; 291 / 478 before the carry-over took near vehicles only)
     assert 0 < with_check <= 0.7 * without_check, (with_check, without_check)
