@@ -58,23 +58,25 @@ class VOConfig:
     # the dynamic left keypoints too, so the right image's object keypoints pair with them and are dropped
     # (bench/README.md: better on `alongside` and `highway`, worse on `urban` seed 0).
     stereo_right_boxes: bool = True
-    # Stereo, the model's boxes: the carry-over (always on with stereo_right_boxes false). A left keypoint outside this
-    # frame's dynamic boxes that matches (mutual NN within 30 px) one that was dynamic in the previous frame stays
-    # dynamic, so a vehicle the detector misses, or the part of a truck beside the camera outside its box, stays
-    # masked while its keypoints are tracked; with the box motion check a carried keypoint whose own stereo point fits
-    # the motion rejoins the static set (stereo_right_boxes false alone keeps it dynamic). Off by default: `alongside`
-    # 2-4x better (with the AP3P PnP: README seed 0 11.39 -> 5.22 %, held-out seed 46 7.99 -> 3.33 %; 92-98 % of what
-    # gt boxes recover on every seed measured), but `urban` both ways (held-out seed 44 0.225 -> 0.345 %, seed 0
-    # better) and `highway` too (fresh seed 87 0.191 -> 0.278 %, seed 0 better) (docs/experiments.md, "Trucks beside
-    # the camera").
-    dynamic_carry_over: bool = False
+    # Stereo, the model's boxes: the carry-over (always on with stereo_right_boxes false) of a vehicle near the camera.
+    # A left keypoint outside this frame's dynamic boxes that matches (mutual NN within 30 px) one that was dynamic in
+    # the previous frame and on a near vehicle (in a dynamic box at least half the image tall, or carried over from
+    # one) stays dynamic, so the part of a truck beside the camera outside its box, or the truck while the detector
+    # misses it, stays masked while its keypoints are tracked; with the box motion check a carried keypoint whose own
+    # stereo point fits the motion rejoins the static set (stereo_right_boxes false alone keeps it dynamic). On by
+    # default: `alongside` 2-3x better (README seed 0 11.39 -> 5.29 %, 98 % of what gt boxes recover; dev seeds 89 /
+    # 91 %), `urban` and `highway` level or better on every development seed and README seed 0; carrying every
+    # vehicle's keypoints (before the near rule) moved `urban` both ways (docs/experiments.md, "A carry-over for near
+    # vehicles only").
+    dynamic_carry_over: bool = True
     # PnP RANSAC: reprojection threshold px (0, 50], iterations [10, 100000], confidence (0, 1).
     pnp_reprojection_px: float = 1.0
     pnp_iterations: int = 200
     pnp_confidence: float = 0.999
     # Stereo: the motion prior check (0 = off). A WEAK PnP step (fewer than min_inliers inliers) whose translation lies
     # farther than max_acceleration_mps2·dt² (dt: the frame interval from the stamps) from the constant-velocity
-    # prediction (of the last 3 good steps, the one with the medoid translation) is one the platform cannot make,
+    # prediction (of the last 3 good steps, each scaled to this frame's interval dt, the one with the medoid
+    # translation) is one the platform cannot make,
     # most likely fitted to a moving object the boxes missed: the step is refined from the prediction on the
     # correspondences that fit it instead, and the frame is LOST with the constant-velocity guess when fewer than
     # lost_inliers do or the refinement leaves the bound. [0, 1e4] m/s². 130 (1.3 m per step at 10 Hz): above the
@@ -109,7 +111,9 @@ class VOConfig:
     # PnP pose jointly with its map points on their reprojection errors (a Cauchy scale of mono_reprojection_px)
     # here, in the previous frame and in their tracks' first views.
     mono_local_refinement: bool = True
-    # On LOST: 'constant_velocity' repeats the last good step, 'identity' stands still.
+    # On LOST: 'constant_velocity' repeats the last good step (stereo: scaled to this frame's interval, its rotation
+    # vector and translation times dt / the step's dt, as a node that drops frames makes steps of 2-3 intervals),
+    # 'identity' stands still.
     lost_motion: str = "constant_velocity"
     # Step covariance at reference_inliers inliers: sigma of translation (m, > 0) and rotation (deg, > 0);
     # it scales with reference_inliers / inliers. A LOST step's sigmas are the guessed step's own length and

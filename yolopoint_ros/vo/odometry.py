@@ -13,7 +13,7 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
-from yolopoint_ros.geometry import invert_transform
+from yolopoint_ros.geometry import invert_transform, scaled_motion
 from yolopoint_ros.vo.box_motion import static_boxes, stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes, keypoints_in_each_box
@@ -32,6 +32,11 @@ from yolopoint_ros.vo.types import Frame, FrameResult, TrackingState
 
 # A dynamic keypoint is carried over to a keypoint of the next frame at most this far away (px, both axes).
 CARRY_OVER_RADIUS_PX = 30.0
+# Only the keypoints of a vehicle near the camera are carried over: in a dynamic box at least this share of the image
+# tall (a truck in the next lane is 0.6-1.0), or carried over from one that was. Lower shares carried the background
+# around farther, smaller boxes too and cost `urban` static points (docs/experiments.md, "A carry-over for near
+# vehicles only").
+NEAR_BOX_HEIGHT_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -45,11 +50,12 @@ class _Tracked:
 
 @dataclass(frozen=True)
 class _Dynamic:
-    """The previous frame's dynamic left keypoints (image pixels) and their stereo points (the box motion check's;
-    NaN rows without one, or all NaN without the check)."""
+    """The previous frame's dynamic left keypoints (image pixels), their stereo points (the box motion check's;
+    NaN rows without one, or all NaN without the check), and which of them are on a near vehicle (the carry-over's)."""
 
     features: Features
     points_cam: np.ndarray
+    near: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -61,6 +67,7 @@ class _Filtered:
     right: Features | None  # the right image's keypoints before the filter
     right_static: np.ndarray | None  # bool per right keypoint: one that `left`'s stereo matching sees
     carry_over: bool  # `left`'s stereo matching sees `dynamic` too (no right boxes)
+    near: np.ndarray  # bool per `dynamic` keypoint: in a near vehicle's box (NEAR_BOX_HEIGHT_SHARE) or carried over
 
 
 @dataclass(frozen=True)
@@ -78,6 +85,23 @@ class _StaticBoxes:
 
 # The motion prior check predicts from the last this many good steps (their medoid translation's step).
 PRIOR_STEPS = 3
+# Frame intervals this close (relative) count as equal: a good step predicts the next one as it is.
+SAME_INTERVAL = 1e-6
+
+
+@dataclass(frozen=True)
+class _GoodStep:
+    """An OK or WEAK step and the frame interval it spans (s; 0: unknown, the stamps did not advance)."""
+
+    T_prev_cam: np.ndarray
+    interval_s: float
+
+    def over(self, interval_s: float) -> np.ndarray:
+        """The step at constant velocity over interval_s (as it is where either interval is unknown or they are
+        equal): a node that drops frames makes steps of 2-3 frame intervals."""
+        if self.interval_s <= 0 or interval_s <= 0 or abs(interval_s / self.interval_s - 1) <= SAME_INTERVAL:
+            return self.T_prev_cam.copy()
+        return scaled_motion(self.T_prev_cam, interval_s / self.interval_s)
 
 
 class VisualOdometry:
@@ -104,7 +128,7 @@ class VisualOdometry:
     def reset(self) -> None:
         """Forget the trajectory and the tracked keypoints: the next frame becomes the new origin."""
         self._T_world_cam = np.eye(4)
-        self._good_steps: list[np.ndarray] = []  # the last PRIOR_STEPS good (OK or WEAK) steps, oldest first
+        self._good_steps: list[_GoodStep] = []  # the last PRIOR_STEPS good (OK or WEAK) steps, oldest first
         self._previous_stamp_s: float | None = None
         self._previous: _Tracked | None = None
         self._previous_dynamic: _Dynamic | None = None
@@ -127,6 +151,7 @@ class VisualOdometry:
         if not stereo:
             self._check_step_length(gt_step_length_m)
         timings: dict[str, float] = {}
+        interval_s = 0.0 if self._previous_stamp_s is None else max(frame.stamp_s - self._previous_stamp_s, 0.0)
 
         start = time.perf_counter()
         images = [frame.left, frame.right] if stereo else [frame.left]
@@ -159,11 +184,12 @@ class VisualOdometry:
         else:
             points_prev = self._points_of(temporal)
             state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, points_prev, temporal.index_b,
-                                                                max_step_change_m=self._step_change_bound(frame.stamp_s))
+                                                                interval_s)
             scale_restarted = False
         timings["pose"] = _elapsed_ms(start)
 
         features, dynamic, box_is_dynamic = filtered.left, filtered.dynamic, filtered.dynamic_box_mask
+        near = filtered.near
         num_matches = len(temporal)
         if stereo and self.config.box_motion_check:
             start = time.perf_counter()
@@ -177,11 +203,12 @@ class VisualOdometry:
                 left = left.joined(self._rectified(rejoining, 0))
                 points_cam = np.concatenate([points_cam, dynamic_points[found.rejoin]])
                 state, step, inlier_keypoints = self._estimate_step(
-                    left.keypoints_px, np.concatenate([points_prev, found.points_prev]), index_cur, step)
+                    left.keypoints_px, np.concatenate([points_prev, found.points_prev]), index_cur, interval_s, step)
                 track_ids = np.concatenate([track_ids, self._tracks.assign(len(rejoining), found.track_ids_prev,
                                                                            found.matches)])
                 num_matches += len(found.matches)
-                dynamic, dynamic_points = dynamic.subset(~found.rejoin), dynamic_points[~found.rejoin]
+                dynamic, dynamic_points, near = (dynamic.subset(~found.rejoin), dynamic_points[~found.rejoin],
+                                                 near[~found.rejoin])
             if found is not None:
                 box_is_dynamic = box_is_dynamic & ~found.static_box
             timings["filter"] += _elapsed_ms(start)
@@ -191,11 +218,11 @@ class VisualOdometry:
             inlier_mask[inlier_keypoints] = True
 
         if state in (TrackingState.OK, TrackingState.WEAK):
-            self._good_steps = [*self._good_steps[1 - PRIOR_STEPS:], step]
+            self._good_steps = [*self._good_steps[1 - PRIOR_STEPS:], _GoodStep(step, interval_s)]
         self._previous_stamp_s = frame.stamp_s
         self._T_world_cam = self._T_world_cam @ step
         self._previous = _Tracked(left, track_ids, points_cam)
-        self._previous_dynamic = _Dynamic(dynamic, dynamic_points)
+        self._previous_dynamic = _Dynamic(dynamic, dynamic_points, near)
         if state is TrackingState.LOST:
             covariance = lost_step_covariance(step, self.config)
         else:  # the first frame's identity step is exact by definition: give it the reference covariance
@@ -230,12 +257,12 @@ class VisualOdometry:
     def _filter(self, detected: list[Features], frame: Frame) -> _Filtered:
         """Drop keypoints inside boxes of dynamic classes, from the chosen box source, in both images.
 
-        The model's boxes are carried over with dynamic_carry_over (stereo): a left keypoint that matches one that
-        was dynamic in the previous frame stays dynamic (an object the detector misses, or the part of a truck
-        outside its box, stays masked while its keypoints are tracked). A stereo pair without the right image's
-        boxes (stereo_right_boxes false) is always filtered so, and there the stereo matching sees the dynamic left
-        keypoints too, so the right image's object keypoints pair with their own partners, then are dropped with
-        them.
+        The model's boxes of a near vehicle are carried over with dynamic_carry_over (stereo): a left keypoint that
+        matches one that was dynamic and near in the previous frame stays dynamic (a truck beside the camera that the
+        detector misses, or its part outside its box, stays masked while its keypoints are tracked). A stereo pair
+        without the right image's boxes (stereo_right_boxes false) is always filtered so, and there the stereo
+        matching sees the dynamic left keypoints too, so the right image's object keypoints pair with their own
+        partners, then are dropped with them.
         """
         source = self.config.box_source
         right = detected[1] if len(detected) > 1 else None
@@ -257,29 +284,34 @@ class VisualOdometry:
         if source == "none":
             left = detected[0]
             return _Filtered(left, left.subset(np.zeros(len(left), bool)), left_boxes, box_is_dynamic, right,
-                             None if right is None else np.ones(len(right), bool), False)
+                             None if right is None else np.ones(len(right), bool), False, np.zeros(0, bool))
         margin = self.config.box_margin_px
-        drop_left = keypoints_in_boxes(detected[0].keypoints_px, left_boxes[box_is_dynamic], margin)
+        dynamic_boxes = left_boxes[box_is_dynamic]
+        drop_left = keypoints_in_boxes(detected[0].keypoints_px, dynamic_boxes, margin)
+        near_box = dynamic_boxes[:, 3] - dynamic_boxes[:, 1] >= NEAR_BOX_HEIGHT_SHARE * frame.left.shape[0]
+        near = keypoints_in_boxes(detected[0].keypoints_px, dynamic_boxes[near_box], margin)
         right_static = None
         model_pair = right is not None and source == "model"
         carry_over = model_pair and not self.config.stereo_right_boxes
         if model_pair and self.config.carries_over:
-            drop_left |= self._carried_over(detected[0], drop_left)
+            carried = self._carried_over(detected[0], drop_left)
+            drop_left |= carried
+            near |= carried
         if carry_over:
             right_static = np.ones(len(right), bool)
         elif right is not None:
             right_dynamic = dynamic_box_mask(right_boxes, class_names, self.config.dynamic_classes)
             right_static = ~keypoints_in_boxes(right.keypoints_px, right_boxes[right_dynamic], margin)
         return _Filtered(detected[0].subset(~drop_left), detected[0].subset(drop_left), left_boxes, box_is_dynamic,
-                         right, right_static, carry_over)
+                         right, right_static, carry_over, near[drop_left])
 
     def _carried_over(self, left: Features, in_boxes: np.ndarray) -> np.ndarray:
         """Bool per left keypoint outside the boxes: it matches (mutual NN among the pairs within
-        CARRY_OVER_RADIUS_PX) one that was dynamic in the previous frame."""
+        CARRY_OVER_RADIUS_PX) one that was dynamic, on a near vehicle, in the previous frame."""
         carried = np.zeros(len(left), bool)
-        if self._previous_dynamic is None or len(self._previous_dynamic.features) == 0 or in_boxes.all():
+        if self._previous_dynamic is None or not self._previous_dynamic.near.any() or in_boxes.all():
             return carried
-        previous = self._previous_dynamic.features
+        previous = self._previous_dynamic.features.subset(self._previous_dynamic.near)
         outside = np.flatnonzero(~in_boxes)
         current = left.subset(outside)
         before, now = previous.keypoints_px, current.keypoints_px
@@ -345,16 +377,18 @@ class VisualOdometry:
         return np.zeros((0, 3)) if self._previous is None else self._previous.points_cam[temporal.index_a]
 
     def _estimate_step(self, keypoints_px: np.ndarray, points_prev: np.ndarray, index_cur: np.ndarray,
-                       initial_T_prev_cam: np.ndarray | None = None, max_step_change_m: float = np.inf,
+                       interval_s: float, initial_T_prev_cam: np.ndarray | None = None,
                        ) -> tuple[TrackingState, np.ndarray, np.ndarray]:
-        """(state, T_prev_cam, the indices of the keypoints that are the estimate's inliers) of this stereo frame
-        from its correspondences: the previous frame's points (NaN rows: none) seen at keypoints_px[index_cur],
-        by PnP RANSAC, or refined from initial_T_prev_cam; a LOST step is the configured guess. A RANSAC step that
-        is WEAK and lies farther than max_step_change_m from the prediction goes through the motion prior check."""
+        """(state, T_prev_cam, the indices of the keypoints that are the estimate's inliers) of this stereo frame,
+        interval_s after the previous one, from its correspondences: the previous frame's points (NaN rows: none)
+        seen at keypoints_px[index_cur], by PnP RANSAC, or refined from initial_T_prev_cam; a LOST step is the
+        configured guess. A RANSAC step that is WEAK and lies farther from the prediction than the platform can move
+        in interval_s goes through the motion prior check."""
         no_inliers = np.zeros(0, np.int64)
         if self._previous is None:
             return TrackingState.INITIALIZING, np.eye(4), no_inliers
         config = self.config
+        max_step_change_m = self._step_change_bound(interval_s)
         estimate: MotionEstimate | None = None
         has_depth = np.isfinite(points_prev).all(axis=1)
         used = index_cur[has_depth]  # the current keypoints of the correspondences given to PnP
@@ -362,42 +396,43 @@ class VisualOdometry:
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
                                     initial_T_prev_cam, regrow_consensus=True)
         if estimate is not None and initial_T_prev_cam is None and estimate.num_inliers < config.min_inliers \
-                and self._implausible(estimate.T_prev_cam, max_step_change_m):
+                and self._implausible(estimate.T_prev_cam, interval_s, max_step_change_m):
             # A weak step the platform cannot make: most likely fitted to a moving object the boxes missed (a van
             # moving with the camera), whose points lie off the prediction, so the step is estimated again from the
             # prediction on the correspondences that fit it. A step with min_inliers inliers is trusted as it is.
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
-                                    self._prediction())
+                                    self._prediction(interval_s))
             # refined back onto the object: no step to trust
-            if estimate is not None and self._implausible(estimate.T_prev_cam, max_step_change_m):
+            if estimate is not None and self._implausible(estimate.T_prev_cam, interval_s, max_step_change_m):
                 estimate = None
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
-            return TrackingState.LOST, self._lost_guess(), inliers
+            return TrackingState.LOST, self._lost_guess(interval_s), inliers
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
         return state, estimate.T_prev_cam, inliers
 
-    def _step_change_bound(self, stamp_s: float) -> float:
-        """How far (m) this frame's step may lie from the constant-velocity prediction: max_acceleration_mps2·dt²
+    def _step_change_bound(self, interval_s: float) -> float:
+        """How far (m) a step of interval_s may lie from the constant-velocity prediction: max_acceleration_mps2·dt²
         (inf: the check is off, no step was estimated yet, or the stamps do not advance)."""
         a_max = self.config.max_acceleration_mps2
-        if a_max == 0 or not self._good_steps or self._previous_stamp_s is None:
+        if a_max == 0 or not self._good_steps or interval_s <= 0:
             return np.inf
-        dt = stamp_s - self._previous_stamp_s
-        return a_max * dt * dt if dt > 0 else np.inf
+        return a_max * interval_s * interval_s
 
-    def _prediction(self) -> np.ndarray:
-        """The motion prior check's constant-velocity prediction: of the last PRIOR_STEPS good steps, the one whose
-        translation is nearest the others' (one wrong step, trusted for its inliers, does not become the prior)."""
-        translations = np.array([step[:3, 3] for step in self._good_steps])
+    def _prediction(self, interval_s: float) -> np.ndarray:
+        """The motion prior check's constant-velocity prediction over interval_s: of the last PRIOR_STEPS good
+        steps, each over interval_s, the one whose translation is nearest the others' (one wrong step, trusted for its
+        inliers, does not become the prior)."""
+        steps = [good.over(interval_s) for good in self._good_steps]
+        translations = np.array([step[:3, 3] for step in steps])
         spread = np.linalg.norm(translations[:, None] - translations[None], axis=2).sum(axis=1)
-        return self._good_steps[int(np.argmin(spread))]
+        return steps[int(np.argmin(spread))]
 
-    def _implausible(self, T_prev_cam: np.ndarray, max_step_change_m: float) -> bool:
+    def _implausible(self, T_prev_cam: np.ndarray, interval_s: float, max_step_change_m: float) -> bool:
         """The step's translation is farther from the constant-velocity prediction than the platform can move."""
         if not np.isfinite(max_step_change_m):
             return False
-        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction()[:3, 3]) > max_step_change_m)
+        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction(interval_s)[:3, 3]) > max_step_change_m)
 
     def _pool(self, temporal: Matches) -> tuple[Features, np.ndarray, np.ndarray]:
         """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
@@ -457,9 +492,11 @@ class VisualOdometry:
         points_cam = mono.points_map @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
         return mono.state, step, mono.inliers, points_cam
 
-    def _lost_guess(self) -> np.ndarray:
-        constant_velocity = self.config.lost_motion == "constant_velocity" and self._good_steps
-        return (self._good_steps[-1] if constant_velocity else np.eye(4)).copy()
+    def _lost_guess(self, interval_s: float) -> np.ndarray:
+        """A LOST step: the last good step over interval_s (constant_velocity), or standing still (identity)."""
+        if self.config.lost_motion == "constant_velocity" and self._good_steps:
+            return self._good_steps[-1].over(interval_s)
+        return np.eye(4)
 
     def _check_step_length(self, gt_step_length_m: float | None) -> None:
         """Mono with scale_source 'gt' needs the ground-truth length of every step."""
