@@ -8,12 +8,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.features.base import Features
-from yolopoint_ros.geometry import invert_transform, pose_from_projection, rotation_vector
+from yolopoint_ros.geometry import invert_transform, pose_from_projection, rotation_vector, scaled_motion
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.local_refinement import refine_pose_and_points
 from yolopoint_ros.vo.matching import Matches, match_features, mutual_nearest_pairs, pair_distances
@@ -407,7 +406,7 @@ class MonoMap:
         state = TrackingState.OK if len(inliers) >= config.min_inliers else TrackingState.WEAK
         step = self._advance(state, T_map_cur, inliers, tracks, features, track_ids, restarted)
         # The constant-velocity guess is one frame's share of the baseline, which may span several frames.
-        self._last_step = self._previous_step = _fraction(T_ref_cur, 1.0 / (self._frames - keyframe.frame))
+        self._last_step = self._previous_step = scaled_motion(T_ref_cur, 1.0 / (self._frames - keyframe.frame))
         return step
 
     def _lose(self, features: Features, track_ids: np.ndarray, lost_step: np.ndarray) -> MonoStep:
@@ -430,14 +429,6 @@ class MonoMap:
         self._previous = (features, track_ids)
         return MonoStep(state, T_prev_cam, inliers.astype(np.int64), tracks.points.copy(), track_ids,
                         scale_restarted)
-
-
-def _fraction(T: np.ndarray, fraction: float) -> np.ndarray:
-    """The motion `fraction` of T at constant velocity: its rotation angle and translation scaled."""
-    out = np.eye(4)
-    out[:3, :3] = cv2.Rodrigues(cv2.Rodrigues(T[:3, :3])[0] * fraction)[0]
-    out[:3, 3] = T[:3, 3] * fraction
-    return out
 
 
 def _rotation_deg(T_a: np.ndarray, T_b: np.ndarray) -> float:
