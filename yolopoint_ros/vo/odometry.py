@@ -388,23 +388,25 @@ class VisualOdometry:
         if self._previous is None:
             return TrackingState.INITIALIZING, np.eye(4), no_inliers
         config = self.config
-        max_step_change_m = self._step_change_bound(interval_s)
         estimate: MotionEstimate | None = None
         has_depth = np.isfinite(points_prev).all(axis=1)
         used = index_cur[has_depth]  # the current keypoints of the correspondences given to PnP
         if has_depth.sum() >= config.lost_inliers:
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
                                     initial_T_prev_cam, regrow_consensus=True)
+        max_step_change_m = self._step_change_bound(interval_s)
         if estimate is not None and initial_T_prev_cam is None and estimate.num_inliers < config.min_inliers \
-                and self._implausible(estimate.T_prev_cam, interval_s, max_step_change_m):
-            # A weak step the platform cannot make: most likely fitted to a moving object the boxes missed (a van
-            # moving with the camera), whose points lie off the prediction, so the step is estimated again from the
-            # prediction on the correspondences that fit it. A step with min_inliers inliers is trusted as it is.
-            estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
-                                    self._prediction(interval_s))
-            # refined back onto the object: no step to trust
-            if estimate is not None and self._implausible(estimate.T_prev_cam, interval_s, max_step_change_m):
-                estimate = None
+                and np.isfinite(max_step_change_m):
+            prediction = self._prediction(interval_s)
+            if _off_prediction(estimate.T_prev_cam, prediction, max_step_change_m):
+                # A weak step the platform cannot make: most likely fitted to a moving object the boxes missed (a
+                # van moving with the camera), whose points lie off the prediction, so the step is estimated again
+                # from the prediction on the correspondences that fit it. A step with min_inliers inliers is trusted
+                # as it is.
+                estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config, prediction)
+                # refined back onto the object: no step to trust
+                if estimate is not None and _off_prediction(estimate.T_prev_cam, prediction, max_step_change_m):
+                    estimate = None
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
             return TrackingState.LOST, self._lost_guess(interval_s), inliers
@@ -427,12 +429,6 @@ class VisualOdometry:
         translations = np.array([step[:3, 3] for step in steps])
         spread = np.linalg.norm(translations[:, None] - translations[None], axis=2).sum(axis=1)
         return steps[int(np.argmin(spread))]
-
-    def _implausible(self, T_prev_cam: np.ndarray, interval_s: float, max_step_change_m: float) -> bool:
-        """The step's translation is farther from the constant-velocity prediction than the platform can move."""
-        if not np.isfinite(max_step_change_m):
-            return False
-        return bool(np.linalg.norm(T_prev_cam[:3, 3] - self._prediction(interval_s)[:3, 3]) > max_step_change_m)
 
     def _pool(self, temporal: Matches) -> tuple[Features, np.ndarray, np.ndarray]:
         """The previous keypoints a dynamic keypoint may match (descriptors, stereo points, track ids; -1: none):
@@ -517,6 +513,11 @@ def _scaled(T_prev_cam: np.ndarray, length_m: float) -> np.ndarray:
 
 def _gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+
+
+def _off_prediction(T_prev_cam: np.ndarray, prediction: np.ndarray, max_step_change_m: float) -> bool:
+    """The step's translation is farther from the constant-velocity prediction than the platform can move."""
+    return bool(np.linalg.norm(T_prev_cam[:3, 3] - prediction[:3, 3]) > max_step_change_m)
 
 
 def _elapsed_ms(start: float) -> float:
