@@ -55,8 +55,10 @@ class VOConfig:
     # Stereo: detect objects in the right image too, whose own boxes then mask its keypoints. False runs it through
     # the keypoint part of the network only (~a fifth less network time per pair) and filters by carrying over: a
     # left keypoint matching one that was dynamic in the previous frame stays dynamic, and the stereo matching sees
-    # the dynamic left keypoints too, so the right image's object keypoints pair with them and are dropped
-    # (bench/README.md: better on `alongside` and `highway`, worse on `urban` seed 0).
+    # the dynamic left keypoints too, so the right image's object keypoints pair with them and are dropped. Not the
+    # default: with the near-vehicle carry-over (17 Dec) README seed 0 `urban` 0.1624 -> 0.1520 % but `highway`
+    # 0.8987 -> 1.2615 and `alongside` 5.29 -> 6.99 %, dev `alongside` s8 6.88 -> 16.34 % (docs/experiments.md, "The
+    # right image without its Detect part at today's defaults").
     stereo_right_boxes: bool = True
     # Stereo, the model's boxes: the carry-over (always on with stereo_right_boxes false) of a vehicle near the camera.
     # A left keypoint outside this frame's dynamic boxes that matches (mutual NN within 30 px) one that was dynamic in
