@@ -79,9 +79,10 @@ yolopoint_vo:
     pnp_confidence: 0.999
     # refine the PnP pose with Levenberg-Marquardt on its inliers
     pnp_refine: true
-    # stereo: a WEAK PnP step farther than this times dt squared (m/s²; 130: 1.3 m at 10 Hz) from the
-    # constant-velocity prediction (a missed moving object) is refined from the prediction instead, or LOST; 0 = off
-    max_acceleration_mps2: 130.0
+    # stereo: a WEAK PnP step farther than this times dt squared (m/s²; 65: 0.65 m at 10 Hz) from the
+    # constant-velocity prediction (a missed moving object) is refined from the prediction instead, or LOST with the
+    # prediction as its step; 0 = off
+    max_acceleration_mps2: 65.0
     # fewer inliers than this gives state WEAK (covariance inflated)
     min_inliers: 30
     # fewer matches/inliers than this gives state LOST

@@ -128,9 +128,9 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("pnp_iterations", "PnP RANSAC iterations", 10, 100000),
     _vo("pnp_confidence", "PnP RANSAC confidence", 0.0, 1.0),
     _vo("pnp_refine", "refine the PnP pose with Levenberg-Marquardt on its inliers"),
-    _vo("max_acceleration_mps2", "stereo: a WEAK PnP step farther than this times dt squared (m/s²; 130: 1.3 m at "
+    _vo("max_acceleration_mps2", "stereo: a WEAK PnP step farther than this times dt squared (m/s²; 65: 0.65 m at "
         "10 Hz) from the constant-velocity prediction (a missed moving object) is refined from the prediction "
-        "instead, or LOST; 0 = off", 0.0, 1.0e4),
+        "instead, or LOST with the prediction as its step; 0 = off", 0.0, 1.0e4),
     _vo("min_inliers", "fewer inliers than this gives state WEAK (covariance inflated)", 6, 100000),
     _vo("lost_inliers", "fewer matches/inliers than this gives state LOST", 5, 100000),
     _vo("essential_method", "mono initialisation: essential matrix estimator, ransac or usac",

@@ -78,11 +78,14 @@ class VOConfig:
     # prediction (of the last 3 good steps, each scaled to this frame's interval dt, the one with the medoid
     # translation) is one the platform cannot make,
     # most likely fitted to a moving object the boxes missed: the step is refined from the prediction on the
-    # correspondences that fit it instead, and the frame is LOST with the constant-velocity guess when fewer than
-    # lost_inliers do or the refinement leaves the bound. [0, 1e4] m/s². 130 (1.3 m per step at 10 Hz): above the
-    # synthetic `urban` ego's largest jump (0.59 m between steps), far below a missed van's ~2.5 m; better or level on
-    # every development seed and README seed 0 (docs/experiments.md, "Missed vehicles").
-    max_acceleration_mps2: float = 130.0
+    # correspondences that fit it instead, and the frame is LOST with the prediction as its step when fewer than
+    # lost_inliers do or the refinement leaves the bound. [0, 1e4] m/s². 65 (0.65 m per step at 10 Hz): just above the
+    # synthetic `urban` ego's largest true distance from the prediction (0.645 m, dev seed 7; highway / alongside
+    # 0.07 m), below the 0.7-1.6 m of the WEAK steps that follow a missed vehicle on `highway` / `alongside` (130 let
+    # those under 1.3 m through); with the LOST step the prediction, t_rel on the dev worlds and README seed 0:
+    # `highway` s0 0.90 -> 0.78 %, s5 1.70 -> 0.66 %, `alongside` 2-2.4x better, `urban` identical
+    # (docs/experiments.md, "The motion prior's bound for WEAK steps").
+    max_acceleration_mps2: float = 65.0
     # Refine the RANSAC pose with cv2.solvePnPRefineLM on its inliers.
     pnp_refine: bool = True
     # Fewer inliers than this gives state WEAK (pose kept, covariance inflated), >= 6.

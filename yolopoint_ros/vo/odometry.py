@@ -395,6 +395,7 @@ class VisualOdometry:
             estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config,
                                     initial_T_prev_cam, regrow_consensus=True)
         max_step_change_m = self._step_change_bound(interval_s)
+        refused: np.ndarray | None = None  # the prediction a step was refused against
         if estimate is not None and initial_T_prev_cam is None and estimate.num_inliers < config.min_inliers \
                 and np.isfinite(max_step_change_m):
             prediction = self._prediction(interval_s)
@@ -403,13 +404,14 @@ class VisualOdometry:
                 # van moving with the camera), whose points lie off the prediction, so the step is estimated again
                 # from the prediction on the correspondences that fit it. A step with min_inliers inliers is trusted
                 # as it is.
+                refused = prediction
                 estimate = estimate_pnp(points_prev[has_depth], keypoints_px[used], self.camera, config, prediction)
                 # refined back onto the object: no step to trust
                 if estimate is not None and _off_prediction(estimate.T_prev_cam, prediction, max_step_change_m):
                     estimate = None
         inliers = no_inliers if estimate is None else used[estimate.inliers]
         if estimate is None or estimate.num_inliers < config.lost_inliers:
-            return TrackingState.LOST, self._lost_guess(interval_s), inliers
+            return TrackingState.LOST, self._lost_guess(interval_s, refused), inliers
         state = TrackingState.OK if estimate.num_inliers >= config.min_inliers else TrackingState.WEAK
         return state, estimate.T_prev_cam, inliers
 
@@ -488,11 +490,13 @@ class VisualOdometry:
         points_cam = mono.points_map @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
         return mono.state, step, mono.inliers, points_cam
 
-    def _lost_guess(self, interval_s: float) -> np.ndarray:
-        """A LOST step: the last good step over interval_s (constant_velocity), or standing still (identity)."""
-        if self.config.lost_motion == "constant_velocity" and self._good_steps:
-            return self._good_steps[-1].over(interval_s)
-        return np.eye(4)
+    def _lost_guess(self, interval_s: float, refused: np.ndarray | None = None) -> np.ndarray:
+        """A LOST step: standing still (identity), or with constant_velocity the motion prior check's prediction
+        where the check refused the step (the last good step may be a wrong WEAK one within the bound, which the
+        prediction, their medoid, is not), else the last good step over interval_s."""
+        if self.config.lost_motion != "constant_velocity" or not self._good_steps:
+            return np.eye(4)
+        return refused if refused is not None else self._good_steps[-1].over(interval_s)
 
     def _check_step_length(self, gt_step_length_m: float | None) -> None:
         """Mono with scale_source 'gt' needs the ground-truth length of every step."""
