@@ -114,8 +114,12 @@ def test_a_grey_pair_goes_through_the_network_in_one_channel_with_the_features_o
     assert passes == [torch.Size([2, 1, 128, 160])]  # Conv1's kernel summed over the 3 channels, not the image copied
     colour = frontend.detect([np.repeat(image[:, :, None], 3, axis=2) for image in pair])
     for one, three in zip(grey, colour, strict=True):
-        np.testing.assert_array_equal(one.keypoints_px, three.keypoints_px)
-        np.testing.assert_allclose(one.descriptors, three.descriptors, atol=1e-5)
+        # The same keypoints; the summed kernel moves the scores' last bits, so two of (almost) equal score may
+        # swap places in the score order (seen on an AMD EPYC with AVX2): compared in position order.
+        a, b = (np.lexsort(features.keypoints_px.T[::-1]) for features in (one, three))
+        np.testing.assert_array_equal(one.keypoints_px[a], three.keypoints_px[b])
+        np.testing.assert_allclose(one.scores[a], three.scores[b], atol=1e-5)
+        np.testing.assert_allclose(one.descriptors[a], three.descriptors[b], atol=1e-5)
         np.testing.assert_allclose(one.boxes, three.boxes, atol=1e-3)
 
 

@@ -92,7 +92,10 @@ def test_a_map_supported_two_view_motion_that_turns_the_direction_of_travel_is_n
     # The first 58 frames of urban seed 51 (a development seed; its 300-frame world): at frame 55 the frame pair's
     # two-view motion is 1.08° off and reprojects 29 of the 47 map points that PnP's pose (0.05° off) does, so the
     # map's support alone takes it; it turns the translation 18° from the last step on which the two agreed,
-    # PnP's 1°, and the step is PnP's (measured: the largest step rotation error 1.08° before, 0.35° now).
+    # PnP's 1°, and the step is PnP's (measured: frame 55's rotation error 1.08° before, 0.15-0.35° now). Other
+    # frames are asserted at the issue's 1° only: frames 47-50 are WEAK PnP steps on a thin map (14-22 inliers),
+    # 0.25-0.56° off on an AMD EPYC (AVX2) machine where an Intel Xeon (AVX-512) gave under 0.35° (the float paths
+    # move a mono run's chain of RANSAC decisions).
     world = build_world("urban", 51, 300, (1241, 376))
     frames = 58
     write_world(dataclasses.replace(world, poses=world.poses[:frames], gains=world.gains[:frames]), tmp_path)
@@ -102,7 +105,8 @@ def test_a_map_supported_two_view_motion_that_turns_the_direction_of_travel_is_n
     assert all(r.state in TRACKED for r in results[5:])
     errors = [np.degrees(np.linalg.norm(rotation_vector(true[:3, :3].T @ r.T_prev_cam[:3, :3])))
               for true, r in zip(np.linalg.inv(sequence.poses[:-1]) @ sequence.poses[1:], results[1:], strict=True)]
-    assert max(errors) < 0.5
+    assert errors[55 - 1] < 0.5
+    assert max(errors) < 1.0
 
 
 def start_then_drive(start: np.ndarray, frames: int, step_m: float = 0.8) -> np.ndarray:
