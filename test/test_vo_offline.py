@@ -33,7 +33,7 @@ def test_stereo_run_writes_trajectory_and_timings_and_says_what_it_used(wall_seq
     out = capsys.readouterr()
     assert "frontend orb," in out.out
     assert "mode stereo" in out.out and "scale source: stereo baseline (metric)" in out.out
-    assert "box motion check on, motion prior 130 m/s², carry-over on" in out.out  # the defaults, stated
+    assert "box motion check on, motion prior 65 m/s², carry-over on" in out.out  # the defaults, stated
     assert f"{WALL_FRAMES}/{WALL_FRAMES} frames" in out.err  # the progress bar
     poses = read_poses(trajectory)
     assert poses.shape == (WALL_FRAMES, 4, 4)
