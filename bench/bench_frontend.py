@@ -290,8 +290,9 @@ def main(argv: list[str] | None = None) -> int:
     pair = kitti_like_pair()
     models = {v: benchmark_model(v, pair[0]) for v in args.variants}
 
-    print_table("Network forward pass (ms per batch; frames/s; speed-up vs eager)",
-                ("net", "input", "backend", "ms", "frames/s", "vs eager"),
+    print_table("Network forward pass (ms per batch; frames/s; speed-up vs eager, or vs the first backend listed "
+                "where eager is not among them)",
+                ("net", "input", "backend", "ms", "frames/s", "vs eager|first"),
                 network_rows(models, pair, backends, device, args.rounds, compile_model=args.compile))
 
     frontends: dict[str, object] = {"orb": OrbFrontend(num_features=2000), "sift": SiftFrontend(num_features=2000)}
