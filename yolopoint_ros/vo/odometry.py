@@ -99,9 +99,8 @@ class _GoodStep:
     def over(self, interval_s: float) -> np.ndarray:
         """The step at constant velocity over interval_s (as it is where either interval is unknown or they are
         equal): a node that drops frames makes steps of 2-3 frame intervals."""
-        if self.interval_s <= 0 or interval_s <= 0 or abs(interval_s / self.interval_s - 1) <= SAME_INTERVAL:
-            return self.T_prev_cam.copy()
-        return scaled_motion(self.T_prev_cam, interval_s / self.interval_s)
+        same = self.interval_s <= 0 or interval_s <= 0 or abs(interval_s / self.interval_s - 1) <= SAME_INTERVAL
+        return scaled_motion(self.T_prev_cam, 1.0 if same else interval_s / self.interval_s)
 
 
 class VisualOdometry:
