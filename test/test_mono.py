@@ -88,6 +88,25 @@ def test_the_scale_of_mono_steps_holds_at_highway_speed(tmp_path, yolopoint):
     assert (max(ratios) - min(ratios)) / np.median(ratios) < 0.35
 
 
+def test_mono_keeps_the_heading_through_a_highway_curve(tmp_path, yolopoint):
+    # The first 41 frames of highway seed 2 (a development seed; its 300-frame world) turn 6.0 deg. Refined on every
+    # match, the frame pair's two-view motion under-turned by 20-50 % of each frame's turn (mismatches of the road's
+    # repeated texture, behind the cameras, pulled its rotation towards none): the heading was 3.6 deg off at frame
+    # 40 (60 % of the turn); refined on the matches it triangulates, 1.4 deg (docs/experiments.md, "Mono: the
+    # two-view steps under-turned").
+    world = build_world("highway", 2, 300, (1241, 376))
+    frames = 41
+    write_world(dataclasses.replace(world, poses=world.poses[:frames], gains=world.gains[:frames]), tmp_path)
+    sequence = KittiSequence(tmp_path / "sequences" / "00")
+    vo = VisualOdometry(yolopoint, sequence.camera, VOConfig(mode="mono"))
+    results = [vo.process(kitti_frame(sequence, i, stereo=False)) for i in range(frames)]  # as vo_offline
+    assert all(r.state in TRACKED for r in results[5:])
+    true_turn = rotation_vector(sequence.poses[0][:3, :3].T @ sequence.poses[-1][:3, :3])
+    estimated_turn = rotation_vector(results[0].T_world_cam[:3, :3].T @ results[-1].T_world_cam[:3, :3])
+    assert abs(np.degrees(true_turn[1])) > 5.0  # a yaw, about the camera's y axis
+    assert abs(estimated_turn[1] - true_turn[1]) < 0.4 * abs(true_turn[1])
+
+
 def test_a_map_supported_two_view_motion_that_turns_the_direction_of_travel_is_not_taken(tmp_path, yolopoint):
     # The first 58 frames of urban seed 51 (a development seed; its 300-frame world): at frame 55 the frame pair's
     # two-view motion is 1.08° off and reprojects 29 of the 47 map points that PnP's pose (0.05° off) does, so the

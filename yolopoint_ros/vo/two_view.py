@@ -22,6 +22,8 @@ _HOMOGRAPHY_SCORE_RATIO = 0.45
 _ROTATION_SCORE_RATIO = 0.9
 # The best motion hypothesis must triangulate this many times more good points than the second best.
 _AMBIGUITY_RATIO = 0.75
+# The essential motion is refined on the points it triangulates, which are then found again, this many times.
+_REFINEMENT_ROUNDS = 2
 # [e_k]x of the three axes: the rotation's generators.
 _AXIS_SKEWS = tuple(skew(axis) for axis in np.eye(3))
 
@@ -145,14 +147,19 @@ def initialize_two_view(keypoints_ref_px: np.ndarray, keypoints_cur_px: np.ndarr
     if num_good[best] < min_points or (others and num_good[others[0]] > _AMBIGUITY_RATIO * num_good[best]):
         return None
     if model == "essential":
-        # RANSAC's best minimal sample leaves the rotation up to a degree off on a short forward baseline:
-        # refine the motion on all matches, then triangulate again.
-        P_cur = refine_essential_motion(P_cur, x_ref, x_cur, sigma / camera.fx)
-        points = triangulate(P_ref, P_cur, x_ref, x_cur)
-        good, parallax = check_points(points, P_ref, P_cur, x_ref, x_cur, 2.0 * sigma, camera.fx)
-        good &= inliers
-        if good.sum() < min_points:
-            return None
+        # RANSAC's best minimal sample leaves the rotation up to a degree off on a short forward baseline: refine
+        # the motion on the matches it triangulates (in front of both cameras, within 2 sigma), then triangulate
+        # again, twice. Refined on every match instead, the mismatches that triangulate behind the cameras (13 % of
+        # a `highway` frame pair's matches, most of them low in the image, on the road) pulled the rotation towards
+        # none: the steps under-turned by 20-50 % of the true turn (docs/experiments.md, "Mono: the two-view steps
+        # under-turned").
+        for _ in range(_REFINEMENT_ROUNDS):
+            P_cur = refine_essential_motion(P_cur, x_ref[good], x_cur[good], sigma / camera.fx)
+            points = triangulate(P_ref, P_cur, x_ref, x_cur)
+            good, parallax = check_points(points, P_ref, P_cur, x_ref, x_cur, 2.0 * sigma, camera.fx)
+            good &= inliers
+            if good.sum() < min_points:
+                return None
     # ORB-SLAM's test: the min_points-th largest parallax of the good points is large enough.
     parallax_deg = float(np.sort(parallax[good])[::-1][min_points - 1])
     if parallax_deg < (config.mono_min_parallax_deg if min_parallax_deg is None else min_parallax_deg):
