@@ -289,14 +289,15 @@ def test_mono_odometry_goes_on_through_a_lost_frame_and_diagnostics_report_the_s
     after = []
     while "the scale restarted" not in mono.log_text() and len(after) < 15:
         after.append(mono.send_and_wait(stamps(), STEP_M * (4 + len(after)), stereo=False))
-    after += [mono.send_and_wait(stamps(), STEP_M * (4 + len(after)), stereo=False) for _ in range(2)]
+    for _ in range(2):  # two more frames, each a step on (a comprehension would send one position twice)
+        after.append(mono.send_and_wait(stamps(), STEP_M * (4 + len(after)), stereo=False))
     wait_for(lambda: int(mono_status().get("scale_restarts", 0)) == restarts + 1, what="the scale restart")
     wait_for(lambda: mono_status().get("initialized") == "true", what="the re-initialised map")
     client.destroy_subscription(subscription)
     assert int(mono_status()["map_points"]) > 30
     x = np.array([o.pose.pose.position.x for o in before + [lost] + after])
-    # Forward all along, through the gap at the last speed (measured: 0.496 per frame before and while lost,
-    # 0.475 and 0.517 for the first steps of the new scale).
+    # Forward all along, through the gap at the last speed (measured: 0.499 per frame before and while lost,
+    # 0.46, 0.52 and 0.49 for the first steps of the new scale).
     assert np.all(np.isfinite(x)) and np.all(np.diff(x[1:]) >= 0) and x[-1] > x[4] + 2.0
 
 
