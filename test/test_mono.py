@@ -93,7 +93,10 @@ def test_mono_keeps_the_heading_through_a_highway_curve(tmp_path, yolopoint):
     # match, the frame pair's two-view motion under-turned by 20-50 % of each frame's turn (mismatches of the road's
     # repeated texture, behind the cameras, pulled its rotation towards none): the heading was 3.6 deg off at frame
     # 40 (60 % of the turn); refined on the matches it triangulates, 1.4 deg (docs/experiments.md, "Mono: the
-    # two-view steps under-turned").
+    # two-view steps under-turned"). Frames 21-30 have a frame pair under the initialisation's 1 deg parallax: their
+    # steps were PnP against map points that copy the earlier steps' under-turn (replays of the cached features:
+    # 1.27-1.75 deg off at frame 40 over 3 runs); the frame pair's motion at any parallax, 0.84 deg (docs, "Mono:
+    # the PnP steps under-turned on map points that copy the poses' error").
     world = build_world("highway", 2, 300, (1241, 376))
     frames = 41
     write_world(dataclasses.replace(world, poses=world.poses[:frames], gains=world.gains[:frames]), tmp_path)
@@ -104,7 +107,7 @@ def test_mono_keeps_the_heading_through_a_highway_curve(tmp_path, yolopoint):
     true_turn = rotation_vector(sequence.poses[0][:3, :3].T @ sequence.poses[-1][:3, :3])
     estimated_turn = rotation_vector(results[0].T_world_cam[:3, :3].T @ results[-1].T_world_cam[:3, :3])
     assert abs(np.degrees(true_turn[1])) > 5.0  # a yaw, about the camera's y axis
-    assert abs(estimated_turn[1] - true_turn[1]) < 0.4 * abs(true_turn[1])
+    assert abs(estimated_turn[1] - true_turn[1]) < 0.2 * abs(true_turn[1])
 
 
 def test_a_map_supported_two_view_motion_that_turns_the_direction_of_travel_is_not_taken(tmp_path, yolopoint):

@@ -188,12 +188,12 @@ class MonoMap:
     def _estimate_step(self, features: Features, temporal: Matches, points_prev: np.ndarray,
                        keypoints_px: np.ndarray) -> tuple[MotionEstimate | None, bool]:
         """The step from the previous frame: PnP against the map points (N×3 in the previous camera frame, seen
-        at keypoints_px), or the two-view motion of the last two frames where their parallax fixes it and the map
-        agrees with it; and whether the frame pair had a motion that was not taken (an ambiguous pair). On a
-        fast forward motion the parallax of the frame pair fixes the motion better than the map's short-baseline
-        depths do; a motion that fits the matches but not the depths (an epipolar ambiguity on a one-sided
-        scene) reprojects few map points, and PnP is kept; so it is where the two turn apart and PnP keeps the
-        direction of travel better (_nearer_agreed_direction)."""
+        at keypoints_px), or the two-view motion of the last two frames where the map agrees with it; and whether
+        the frame pair had a motion that was not taken (an ambiguous pair). On a fast forward motion the parallax
+        of the frame pair fixes the motion better than the map's short-baseline depths do; a motion that fits the
+        matches but not the depths (an epipolar ambiguity on a one-sided scene) reprojects few map points, and PnP
+        is kept; so it is where the two turn apart and PnP keeps the direction of travel better
+        (_nearer_agreed_direction)."""
         pnp = estimate_pnp(points_prev, keypoints_px, self.camera, self.config)
         two_view = self._two_view_step(features, temporal, points_prev, keypoints_px)
         if pnp is None or two_view is None:
@@ -234,12 +234,21 @@ class MonoMap:
 
     def _two_view_step(self, features: Features, temporal: Matches, points_prev: np.ndarray,
                        keypoints_px: np.ndarray) -> MotionEstimate | None:
-        """The step's motion from the two-view geometry of the last two frames (when their parallax fixes
+        """The step's motion from the two-view geometry of the last two frames (at any parallax: the map checks
         it), its length from the map points: the one scale that reprojects most of them within the threshold."""
         assert self._previous is not None
         previous = self._previous[0]
+        # At any parallax: the map checks this motion (its support against PnP's, the direction of travel). With
+        # the initialisation's bound (mono_min_parallax_deg) the frame pairs under it took PnP's pose against map
+        # points triangulated from poses that under-turned, which copies their error into the points and on into
+        # the next steps: on `highway` s2, 73 of 295 steps (pair parallax 0.61-0.97 deg) were PnP, their yaw error
+        # k = -0.245 x the true yaw (the same points at their rendered depth: k = +0.08; the pair's own motion:
+        # +0.27 with a smaller error); at any parallax 3 of 295 steps are PnP, and the mean t_rel of 3 runs is lower
+        # on all seven development seeds (highway s2 3.83 -> 3.17 %, s5 24.0 -> 13.2, s52 8.90 -> 1.44; urban
+        # 0.2-2.2 points) (docs/experiments.md, "Mono: the PnP steps under-turned on map points that copy the poses'
+        # error").
         found = initialize_two_view(previous.keypoints_px[temporal.index_a], features.keypoints_px[temporal.index_b],
-                                    self.camera, self.config)
+                                    self.camera, self.config, min_parallax_deg=0.0)
         if found is None:
             return None
         T_cur_prev = invert_transform(found.T_ref_cur)
