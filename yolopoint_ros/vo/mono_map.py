@@ -245,8 +245,9 @@ class MonoMap:
         # k = -0.245 x the true yaw (the same points at their rendered depth: k = +0.08; the pair's own motion:
         # +0.27 with a smaller error); at any parallax 3 of 295 steps are PnP, and the mean t_rel of 3 runs is lower
         # on all seven development seeds (highway s2 3.83 -> 3.17 %, s5 24.0 -> 13.2, s52 8.90 -> 1.44; urban
-        # 0.2-2.2 points) (docs/experiments.md, "Mono: the PnP steps under-turned on map points that copy the poses'
-        # error").
+        # 0.2-2.2 points); r_rel rose on urban s0, 0.59 -> 0.96 deg/100 m (frames 45-46: pairs of 0.5 deg parallax
+        # whose motion, 0.5 deg off, the map supports) (docs/experiments.md, "Mono: the PnP steps under-turned on
+        # map points that copy the poses' error").
         found = initialize_two_view(previous.keypoints_px[temporal.index_a], features.keypoints_px[temporal.index_b],
                                     self.camera, self.config, min_parallax_deg=0.0)
         if found is None:
