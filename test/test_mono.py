@@ -40,6 +40,29 @@ def run_mono(sequence: KittiSequence, frontend: Frontend, black: tuple[int, ...]
     return results
 
 
+def frames_of_world(folder, scenario: str, seed: int, first: int, last: int) -> KittiSequence:
+    """Frames first..last-1 of a seed's 300-frame world at KITTI size (the development runs' worlds), the camera's and
+    every actor's poses cut alike."""
+    world = build_world(scenario, seed, 300, (1241, 376))
+    scene = dataclasses.replace(world.scene, actors=[dataclasses.replace(actor, poses=actor.poses[first:last])
+                                                     for actor in world.scene.actors])
+    write_world(dataclasses.replace(world, scene=scene, poses=world.poses[first:last], gains=world.gains[first:last]),
+                folder)
+    return KittiSequence(folder / "sequences" / "00")
+
+
+def run_mono_as_vo_offline(sequence: KittiSequence, frontend: Frontend) -> list[FrameResult]:
+    vo = VisualOdometry(frontend, sequence.camera, VOConfig(mode="mono"))
+    return [vo.process(kitti_frame(sequence, i, stereo=False)) for i in range(len(sequence))]
+
+
+def step_rotation_errors_deg(sequence: KittiSequence, results: list[FrameResult]) -> np.ndarray:
+    """Per step: the angle between the estimated and the true relative rotation."""
+    return np.array([np.degrees(np.linalg.norm(rotation_vector(true[:3, :3].T @ r.T_prev_cam[:3, :3])))
+                     for true, r in zip(np.linalg.inv(sequence.poses[:-1]) @ sequence.poses[1:], results[1:],
+                                        strict=True)])
+
+
 def step_lengths(poses: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
 
@@ -97,12 +120,8 @@ def test_mono_keeps_the_heading_through_a_highway_curve(tmp_path, yolopoint):
     # steps were PnP against map points that copy the earlier steps' under-turn (replays of the cached features:
     # 1.27-1.75 deg off at frame 40 over 3 runs); the frame pair's motion at any parallax, 0.84 deg (docs, "Mono:
     # the PnP steps under-turned on map points that copy the poses' error").
-    world = build_world("highway", 2, 300, (1241, 376))
-    frames = 41
-    write_world(dataclasses.replace(world, poses=world.poses[:frames], gains=world.gains[:frames]), tmp_path)
-    sequence = KittiSequence(tmp_path / "sequences" / "00")
-    vo = VisualOdometry(yolopoint, sequence.camera, VOConfig(mode="mono"))
-    results = [vo.process(kitti_frame(sequence, i, stereo=False)) for i in range(frames)]  # as vo_offline
+    sequence = frames_of_world(tmp_path, "highway", 2, 0, 41)
+    results = run_mono_as_vo_offline(sequence, yolopoint)
     assert all(r.state in TRACKED for r in results[5:])
     true_turn = rotation_vector(sequence.poses[0][:3, :3].T @ sequence.poses[-1][:3, :3])
     estimated_turn = rotation_vector(results[0].T_world_cam[:3, :3].T @ results[-1].T_world_cam[:3, :3])
@@ -118,15 +137,10 @@ def test_a_map_supported_two_view_motion_that_turns_the_direction_of_travel_is_n
     # frames are asserted at the issue's 1° only: frames 47-50 are WEAK PnP steps on a thin map (14-22 inliers),
     # 0.25-0.56° off on an AMD EPYC (AVX2) machine where an Intel Xeon (AVX-512) gave under 0.35° (the float paths
     # move a mono run's chain of RANSAC decisions).
-    world = build_world("urban", 51, 300, (1241, 376))
-    frames = 58
-    write_world(dataclasses.replace(world, poses=world.poses[:frames], gains=world.gains[:frames]), tmp_path)
-    sequence = KittiSequence(tmp_path / "sequences" / "00")
-    vo = VisualOdometry(yolopoint, sequence.camera, VOConfig(mode="mono"))
-    results = [vo.process(kitti_frame(sequence, i, stereo=False)) for i in range(frames)]  # as vo_offline
+    sequence = frames_of_world(tmp_path, "urban", 51, 0, 58)
+    results = run_mono_as_vo_offline(sequence, yolopoint)
     assert all(r.state in TRACKED for r in results[5:])
-    errors = [np.degrees(np.linalg.norm(rotation_vector(true[:3, :3].T @ r.T_prev_cam[:3, :3])))
-              for true, r in zip(np.linalg.inv(sequence.poses[:-1]) @ sequence.poses[1:], results[1:], strict=True)]
+    errors = step_rotation_errors_deg(sequence, results)
     assert errors[55 - 1] < 0.5
     assert max(errors) < 1.0
 
@@ -192,21 +206,12 @@ def test_a_loss_inside_a_turn_takes_no_wrong_rotation_from_the_lost_frames_or_th
     # that turn 8-11°; taken as a lost step, that also passed the re-initialisation's check, which compared it with
     # itself (measured before: 4.61° off at the re-initialisation, 0.74-1.73° after it on the map it built; now the
     # lost frames keep the previous step, 1.83° off at the turn's start, and from the re-initialisation 0.10-0.27°).
-    world = build_world("urban", 81, 300, (1241, 376))
-    first, last = 100, 130
-    scene = dataclasses.replace(world.scene, actors=[dataclasses.replace(actor, poses=actor.poses[first:last])
-                                                     for actor in world.scene.actors])
-    write_world(dataclasses.replace(world, scene=scene, poses=world.poses[first:last], gains=world.gains[first:last]),
-                tmp_path)
-    sequence = KittiSequence(tmp_path / "sequences" / "00")
-    vo = VisualOdometry(yolopoint, sequence.camera, VOConfig(mode="mono"))
-    results = [vo.process(kitti_frame(sequence, i, stereo=False)) for i in range(len(sequence))]
+    sequence = frames_of_world(tmp_path, "urban", 81, 100, 130)
+    results = run_mono_as_vo_offline(sequence, yolopoint)
     lost = [i for i, r in enumerate(results) if r.state is TrackingState.LOST]
     restarts = [i for i, r in enumerate(results) if r.scale_restarted]
     assert lost and len(restarts) == 1 and lost[0] < restarts[0]
     assert all(r.state in TRACKED for r in results[restarts[0]:])
-    errors = np.array([np.degrees(np.linalg.norm(rotation_vector(true[:3, :3].T @ r.T_prev_cam[:3, :3])))
-                       for true, r in zip(np.linalg.inv(sequence.poses[:-1]) @ sequence.poses[1:], results[1:],
-                                          strict=True)])
+    errors = step_rotation_errors_deg(sequence, results)
     assert errors.max() < 2.0
     assert errors[restarts[0] - 1:].max() < 1.0
