@@ -238,16 +238,11 @@ class MonoMap:
         it), its length from the map points: the one scale that reprojects most of them within the threshold."""
         assert self._previous is not None
         previous = self._previous[0]
-        # At any parallax: the map checks this motion (its support against PnP's, the direction of travel). With
-        # the initialisation's bound (mono_min_parallax_deg) the frame pairs under it took PnP's pose against map
-        # points triangulated from poses that under-turned, which copies their error into the points and on into
-        # the next steps: on `highway` s2, 73 of 295 steps (pair parallax 0.61-0.97 deg) were PnP, their yaw error
-        # k = -0.245 x the true yaw (the same points at their rendered depth: k = +0.08; the pair's own motion:
-        # +0.27 with a smaller error); at any parallax 3 of 295 steps are PnP, and the mean t_rel of 3 runs is lower
-        # on all seven development seeds (highway s2 3.83 -> 3.17 %, s5 24.0 -> 13.2, s52 8.90 -> 1.44; urban
-        # 0.2-2.2 points); r_rel rose on urban s0, 0.59 -> 0.96 deg/100 m (frames 45-46: pairs of 0.5 deg parallax
-        # whose motion, 0.5 deg off, the map supports) (docs/experiments.md, "Mono: the PnP steps under-turned on
-        # map points that copy the poses' error").
+        # At any parallax: the map checks this motion (its support against PnP's, the direction of travel). With the
+        # initialisation's bound the pairs under it took PnP against map points triangulated from poses that
+        # under-turned, which copies their error on (`highway` s2: 73 of 295 steps, yaw error -0.245 x the true
+        # yaw; now 3 steps; docs/experiments.md, "Mono: the PnP steps under-turned on map points that copy the
+        # poses' error", also for what got worse: urban s0's r_rel 0.59 -> 0.96 deg/100 m).
         found = initialize_two_view(previous.keypoints_px[temporal.index_a], features.keypoints_px[temporal.index_b],
                                     self.camera, self.config, min_parallax_deg=0.0)
         if found is None:
