@@ -93,8 +93,14 @@ yolopoint_vo:
     essential_threshold_px: 1.0
     # mono initialisation: essential matrix RANSAC confidence
     essential_confidence: 0.999
+    # mono: map (the scale fixed at initialisation, the first baseline's) or camera_height (metric: the ground plane under the camera at mono_camera_height_m; a car on a flat road)
+    scale_source: "map"
     # mono: length given to the first initialisation's baseline (the map's scale; metric only if it is the true distance)
     mono_initial_baseline_m: 1.0
+    # mono, scale_source camera_height: the camera's height above the ground (KITTI 1.65)
+    mono_camera_height_m: 1.65
+    # mono, scale_source camera_height: share of the way the scale moves toward each ground plane's
+    mono_ground_gain: 0.1
     # mono: parallax an initialisation and a new map point need
     mono_min_parallax_deg: 1.0
     # mono: points an initialisation must triangulate

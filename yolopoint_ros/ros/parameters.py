@@ -137,8 +137,15 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
         choices=("ransac", "usac")),
     _vo("essential_threshold_px", "mono initialisation: essential matrix and homography RANSAC threshold", 0.0, 20.0),
     _vo("essential_confidence", "mono initialisation: essential matrix RANSAC confidence", 0.0, 1.0),
+    _vo("scale_source", "mono: map (the scale fixed at initialisation, the first baseline's) or camera_height "
+        "(metric: the ground plane under the camera at mono_camera_height_m; a car on a flat road)",
+        choices=("map", "camera_height")),
     _vo("mono_initial_baseline_m", "mono: length given to the first initialisation's baseline (the map's scale; "
         "metric only if it is the true distance)", 0.0, 1.0e4),
+    _vo("mono_camera_height_m", "mono, scale_source camera_height: the camera's height above the ground (KITTI 1.65)",
+        0.0, 100.0),
+    _vo("mono_ground_gain", "mono, scale_source camera_height: share of the way the scale moves toward each ground "
+        "plane's", 0.0, 1.0),
     _vo("mono_min_parallax_deg", "mono: parallax an initialisation and a new map point need", 0.0, 45.0),
     _vo("mono_init_min_points", "mono: points an initialisation must triangulate", 20, 10000),
     _vo("mono_reprojection_px", "mono: PnP and triangulation reprojection threshold", 0.0, 50.0),

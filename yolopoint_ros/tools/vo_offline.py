@@ -22,7 +22,8 @@ from yolopoint_ros.vo.odometry import VisualOdometry
 from yolopoint_ros.vo.types import Frame, FrameResult
 
 CSV_COLUMNS = ("frame", "stamp_s", "state", "frontend_ms", "filter_ms", "matching_ms", "pose_ms", "keypoints",
-               "dynamic_removed", "matches", "inliers", "map_points", "scale_restarted")
+               "dynamic_removed", "matches", "inliers", "map_points", "scale_restarted", "ground_points",
+               "scale_correction")
 
 
 def kitti_frame(sequence: KittiSequence, i: int, stereo: bool = True) -> Frame:
@@ -71,11 +72,15 @@ def build_parser() -> argparse.ArgumentParser:
                              "vehicle's keypoints were dynamic in the previous frame (dynamic_carry_over false), as "
                              "before the carry-over")
     parser.add_argument("--scale", choices=SCALE_SOURCES, default="map",
-                        help="mono scale: map (fixed at initialisation, first baseline of length 1), or step "
-                             "lengths from the ground-truth poses (the paper's protocol)")
+                        help="mono scale: map (fixed at initialisation, first baseline of length 1), "
+                             "camera_height (metric, from the ground plane under the camera at --camera-height), "
+                             "or step lengths from the ground-truth poses (the paper's protocol)")
+    parser.add_argument("--camera-height", type=float, default=VOConfig.mono_camera_height_m, metavar="M",
+                        help="--scale camera_height: the camera's height above the ground, m (default "
+                             f"{VOConfig.mono_camera_height_m:g}: KITTI's)")
     parser.add_argument("--frames", help="A:B, the frames to run (default: all)")
     parser.add_argument("--timings", help="per-frame CSV: state, timings (ms), keypoints, matches, inliers, "
-                        "map points and scale restarts (mono)")
+                        "map points, scale restarts, ground points and the scale correction (mono)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return parser
 
@@ -118,11 +123,14 @@ def run(args: argparse.Namespace) -> int:
     frontend = make_frontend(frontend_name, args.weights, args.device, args.num_features,
                              parse_settings(args.yolopoint))
     config = VOConfig(mode=args.mode, box_source=args.boxes, scale_source=args.scale,
+                      mono_camera_height_m=args.camera_height,
                       box_motion_check=not args.no_box_motion_check, dynamic_carry_over=not args.no_carry_over,
                       **({"max_acceleration_mps2": 0.0} if args.no_motion_prior else {}))
     vo = VisualOdometry(frontend, sequence.camera, config)
     scale = {"stereo": "stereo baseline (metric)", "gt": "ground-truth step lengths",
-             "map": "the map's, fixed at initialisation (first baseline 1, no metric scale)"}[vo.scale_source]
+             "map": "the map's, fixed at initialisation (first baseline 1, no metric scale)",
+             "camera_height": f"the ground plane {config.mono_camera_height_m:g} m under the camera (metric)"
+             }[vo.scale_source]
     settings = (f"{settings_summary(frontend.config, frontend.settings_origin)}, "
                 f"backend {frontend.backend_description}, " if frontend_name == "yolopoint" else "")
     print(f"vo_offline: frontend {frontend_name}{' (default)' if args.frontend is None else ''}, "
@@ -150,7 +158,8 @@ def _row(result: FrameResult) -> dict:
             **{f"{key}_ms": f"{timings[key]:.3f}" for key in ("frontend", "filter", "matching", "pose")},
             "keypoints": len(result.features), "dynamic_removed": len(result.dynamic_keypoints_px),
             "matches": result.num_matches, "inliers": result.num_inliers, "map_points": result.map_points,
-            "scale_restarted": int(result.scale_restarted)}
+            "scale_restarted": int(result.scale_restarted), "ground_points": result.ground_points,
+            "scale_correction": f"{result.scale_correction:.6g}"}
 
 
 def write_timings(path: str, rows: list[dict]) -> None:

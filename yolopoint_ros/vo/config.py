@@ -11,7 +11,7 @@ from yolopoint_ros.errors import ConfigError
 MODES = ("stereo", "mono")
 BOX_SOURCES = ("model", "gt", "none")
 ESSENTIAL_METHODS = ("ransac", "usac")
-SCALE_SOURCES = ("map", "gt")
+SCALE_SOURCES = ("map", "gt", "camera_height")
 
 
 @dataclass(frozen=True)
@@ -100,9 +100,17 @@ class VOConfig:
     essential_threshold_px: float = 1.0
     essential_confidence: float = 0.999
     # Mono: 'map' (the scale is fixed once, at initialisation: the first baseline has length
-    # mono_initial_baseline_m; metric only if that is the true distance) or 'gt' (each step's translation is
-    # scaled to the ground-truth step length the caller passes to process(): the paper's protocol).
+    # mono_initial_baseline_m; metric only if that is the true distance), 'camera_height' (metric: each tracked
+    # frame fits the ground plane to the map points below the camera and moves the scale toward the one that puts
+    # the camera mono_camera_height_m above it, by mono_ground_gain; a car on a flat road; vo/ground_scale.py)
+    # or 'gt' (each step's translation is scaled to the ground-truth step length the caller passes to process():
+    # the paper's protocol).
     scale_source: str = "map"
+    # Mono, scale_source 'camera_height': the camera's height above the ground, m (0, 100] (KITTI and the synthetic
+    # worlds: 1.65), and the filter's gain per accepted ground plane (0, 1] (the log scale moves this share of the way
+    # to the measured one).
+    mono_camera_height_m: float = 1.65
+    mono_ground_gain: float = 0.1
     # Mono: length given to the first initialisation's baseline, m (0, 1e4] (a known first-step distance).
     mono_initial_baseline_m: float = 1.0
     # Mono: an initialisation needs this parallax (deg, (0, 45]) at its mono_init_min_points-th most parallax
@@ -167,6 +175,8 @@ class VOConfig:
         _range("essential_threshold_px", self.essential_threshold_px, 0.0, 20.0, low_open=True)
         _range("essential_confidence", self.essential_confidence, 0.0, 1.0, low_open=True, high_open=True)
         _range("mono_initial_baseline_m", self.mono_initial_baseline_m, 0.0, 1.0e4, low_open=True)
+        _range("mono_camera_height_m", self.mono_camera_height_m, 0.0, 100.0, low_open=True)
+        _range("mono_ground_gain", self.mono_ground_gain, 0.0, 1.0, low_open=True)
         _range("mono_min_parallax_deg", self.mono_min_parallax_deg, 0.0, 45.0, low_open=True)
         _range("mono_init_min_points", self.mono_init_min_points, 20, 10000)
         _range("mono_reprojection_px", self.mono_reprojection_px, 0.0, 50.0, low_open=True)

@@ -17,6 +17,7 @@ from yolopoint_ros.geometry import invert_transform, scaled_motion
 from yolopoint_ros.vo.box_motion import static_boxes, stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes, keypoints_in_each_box
+from yolopoint_ros.vo.ground_scale import GroundScale
 from yolopoint_ros.vo.matching import Matches, match_features
 from yolopoint_ros.vo.mono_map import MonoMap, MonoStep
 from yolopoint_ros.vo.motion import (
@@ -122,6 +123,8 @@ class VisualOdometry:
             )
         self._tracks = TrackIdAssigner()
         self._mono = MonoMap(camera, self.config) if self.config.mode == "mono" else None
+        self._ground = (GroundScale(self.config.mono_camera_height_m, self.config.mono_ground_gain)
+                        if self._mono is not None and self.config.scale_source == "camera_height" else None)
         self.reset()
 
     def reset(self) -> None:
@@ -133,10 +136,13 @@ class VisualOdometry:
         self._previous_dynamic: _Dynamic | None = None
         if self._mono is not None:
             self._mono.reset()
+        if self._ground is not None:
+            self._ground.reset()
 
     @property
     def scale_source(self) -> str:
-        """Where the translation scale comes from: 'stereo' (metric), or the mono scale_source ('map', 'gt')."""
+        """Where the translation scale comes from: 'stereo' (metric), or the mono scale_source ('map', 'gt',
+        'camera_height')."""
         return "stereo" if self.config.mode == "stereo" else self.config.scale_source
 
     def process(self, frame: Frame, gt_step_length_m: float | None = None) -> FrameResult:
@@ -178,13 +184,13 @@ class VisualOdometry:
         start = time.perf_counter()
         if self._mono is not None:
             mono = self._mono.step(left, temporal, track_ids)
-            state, step, inlier_keypoints, points_cam = self._mono_step(mono, gt_step_length_m)
+            state, step, inlier_keypoints, points_cam, ground_points = self._mono_step(mono, gt_step_length_m)
             track_ids, scale_restarted = mono.track_ids, mono.scale_restarted
         else:
             points_prev = self._points_of(temporal)
             state, step, inlier_keypoints = self._estimate_step(left.keypoints_px, points_prev, temporal.index_b,
                                                                 interval_s)
-            scale_restarted = False
+            scale_restarted, ground_points = False, 0
         timings["pose"] = _elapsed_ms(start)
 
         features, dynamic, box_is_dynamic = filtered.left, filtered.dynamic, filtered.dynamic_box_mask
@@ -235,7 +241,8 @@ class VisualOdometry:
             boxes=filtered.boxes, dynamic_box_mask=box_is_dynamic, num_matches=num_matches,
             num_inliers=num_inliers, covariance=covariance, points_cam=points_cam, inlier_mask=inlier_mask,
             timings_ms=timings, map_points=int(np.isfinite(points_cam[:, 0]).sum()) if not stereo else 0,
-            scale_restarted=scale_restarted,
+            scale_restarted=scale_restarted, ground_points=ground_points,
+            scale_correction=self._ground.scale if self._ground is not None else 1.0,
         )
 
     def _check_frame(self, frame: Frame, stereo: bool) -> None:
@@ -475,9 +482,11 @@ class VisualOdometry:
                             pool_points[matches.index_a[kept]], pool_track_ids[matches.index_a[kept]])
 
     def _mono_step(self, mono: MonoStep, gt_step_length_m: float | None
-                   ) -> tuple[TrackingState, np.ndarray, np.ndarray, np.ndarray]:
-        """(state, T_prev_cam, inlier keypoints, points in the current camera frame) of a mono frame; with
-        scale_source 'gt' the step is rescaled to the ground-truth length."""
+                   ) -> tuple[TrackingState, np.ndarray, np.ndarray, np.ndarray, int]:
+        """(state, T_prev_cam, inlier keypoints, points in the current camera frame, ground points) of a mono
+        frame; with scale_source 'gt' the step is rescaled to the ground-truth length, with 'camera_height' the
+        step and the points are in metres by the ground scale after this frame's ground plane (its inliers: the
+        ground points; 0 where none was fitted)."""
         assert self._mono is not None
         step = mono.T_prev_cam  # when LOST, the map's constant-velocity guess
         if mono.state is TrackingState.LOST and self.config.lost_motion == "identity":
@@ -487,7 +496,14 @@ class VisualOdometry:
             step = _scaled(step, gt_step_length_m / length if length > 0 else 0.0)
         T_cam_map = invert_transform(self._mono.T_map_cam)
         points_cam = mono.points_map @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
-        return mono.state, step, mono.inliers, points_cam
+        ground_points = 0
+        if self._ground is not None:
+            if mono.state in (TrackingState.OK, TrackingState.WEAK):
+                plane = self._ground.update(points_cam)
+                ground_points = plane.inliers if plane is not None else 0
+            step = _scaled(step, self._ground.scale)
+            points_cam = points_cam * self._ground.scale
+        return mono.state, step, mono.inliers, points_cam, ground_points
 
     def _lost_guess(self, interval_s: float, refused: np.ndarray | None = None) -> np.ndarray:
         """A LOST step: standing still (identity), or with constant_velocity the motion prior check's prediction

@@ -56,3 +56,5 @@ class FrameResult:
     timings_ms: dict[str, float] = field(default_factory=dict)  # frontend, filter, matching, pose
     map_points: int = 0  # mono: map points on this frame's keypoints (0 in stereo: no map)
     scale_restarted: bool = False  # mono: this frame re-initialised after a loss, with a new scale
+    ground_points: int = 0  # mono, scale_source camera_height: inliers of this frame's ground plane (0: none fitted)
+    scale_correction: float = 1.0  # mono, scale_source camera_height: metres per map unit applied to the steps
