@@ -1,0 +1,51 @@
+"""The camera-height scale's ground plane and filter on known points: the road under the camera is found among
+sidewalk, facade and mismatched points, too few ground points give no plane, and the filter moves in log scale."""
+
+import numpy as np
+
+from yolopoint_ros.vo.ground_scale import GroundScale, fit_ground_plane
+
+
+def street_points(height: float, rng: np.random.Generator) -> np.ndarray:
+    """Camera frame (y down), the map's unit: 20 road points 4-25 m ahead at `height` (1 % depth noise), 6 on a
+    sidewalk 7 % higher, 30 on facades, 5 mismatches below the road."""
+    def along(n, x, y):
+        z = rng.uniform(4.0, 25.0, n) * height / 1.65
+        return np.stack([x, y, z], axis=1) * (1 + rng.normal(0, 0.01, (n, 1)))
+    road = along(20, rng.uniform(-3, 3, 20) * height / 1.65, np.full(20, height))
+    sidewalk = along(6, rng.uniform(4, 6, 6) * height / 1.65, np.full(6, 0.93 * height))
+    facade = along(30, np.full(30, 7.0 * height / 1.65), rng.uniform(-5, 1.5, 30) * height / 1.65)
+    wrong = along(5, rng.uniform(-2, 2, 5), rng.uniform(1.3, 2.0, 5) * height)
+    return np.concatenate([road, sidewalk, facade, wrong, np.full((3, 3), np.nan)])
+
+
+def test_the_road_under_the_camera_is_found_among_sidewalk_facade_and_wrong_points():
+    rng = np.random.default_rng(3)
+    for height in (0.4, 1.65, 7.0):
+        plane = fit_ground_plane(street_points(height, rng))
+        assert plane is not None and abs(plane.distance / height - 1) < 0.01
+        assert 15 <= plane.inliers <= 22
+
+
+def test_too_few_ground_points_give_no_plane():
+    rng = np.random.default_rng(4)
+    points = street_points(1.0, rng)
+    assert fit_ground_plane(points[:7]) is None  # 7 road points
+    assert fit_ground_plane(points[20:]) is None  # no road: sidewalk, facades, mismatches
+
+
+def test_the_filter_takes_the_first_planes_then_moves_by_its_gain_in_log_scale():
+    rng = np.random.default_rng(5)
+    ground = GroundScale(1.65, 0.1)
+    assert ground.scale == 1.0
+    ground.update(street_points(0.5, rng))
+    assert abs(ground.scale / 3.3 - 1) < 0.01  # the first plane is taken as it is
+    for _ in range(200):  # the map's unit halves: the scale follows, geometrically
+        ground.update(street_points(0.25, rng))
+    assert abs(ground.scale / 6.6 - 1) < 0.01
+    before = ground.scale
+    ground.update(street_points(0.25 / np.e, rng))
+    assert abs(np.log(ground.scale / before) - 0.1) < 0.01
+    assert ground.update(np.full((5, 3), np.nan)) is None and ground.measurements == 202
+    ground.reset()
+    assert ground.scale == 1.0 and ground.measurements == 0
