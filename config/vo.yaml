@@ -100,7 +100,7 @@ yolopoint_vo:
     # mono, scale_source camera_height: the camera's height above the ground (KITTI 1.65)
     mono_camera_height_m: 1.65
     # mono, scale_source camera_height: share of the way the scale moves toward each ground plane's
-    mono_ground_gain: 0.1
+    mono_ground_gain: 0.3
     # mono: parallax an initialisation and a new map point need
     mono_min_parallax_deg: 1.0
     # mono: points an initialisation must triangulate

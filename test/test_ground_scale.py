@@ -47,5 +47,9 @@ def test_the_filter_takes_the_first_planes_then_moves_by_its_gain_in_log_scale()
     ground.update(street_points(0.25 / np.e, rng))
     assert abs(np.log(ground.scale / before) - 0.1) < 0.01
     assert ground.update(np.full((5, 3), np.nan)) is None and ground.measurements == 202
+    ground.restart()  # the map's scale restarted: its next plane is taken as it is, as the first one
+    assert abs(np.log(ground.scale / before) - 0.1) < 0.01  # kept until then
+    ground.update(street_points(2.0, rng))
+    assert abs(ground.scale / 0.825 - 1) < 0.01 and ground.measurements == 1
     ground.reset()
     assert ground.scale == 1.0 and ground.measurements == 0

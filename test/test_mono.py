@@ -30,8 +30,9 @@ def render(folder, scenario: str, seed: int, frames: int, trajectory: np.ndarray
     return KittiSequence(folder / "sequences" / "00")
 
 
-def run_mono(sequence: KittiSequence, frontend: Frontend, black: tuple[int, ...] = ()) -> list[FrameResult]:
-    vo = VisualOdometry(frontend, sequence.camera, VOConfig(mode="mono"))
+def run_mono(sequence: KittiSequence, frontend: Frontend, black: tuple[int, ...] = (),
+             config: VOConfig | None = None) -> list[FrameResult]:
+    vo = VisualOdometry(frontend, sequence.camera, config or VOConfig(mode="mono"))
     results = []
     for i in range(len(sequence)):
         image = sequence.image(i, 0)
@@ -95,6 +96,21 @@ def test_the_scale_of_mono_steps_stays_within_ten_percent_over_sixty_frames_of_u
     # measured: ratios 1.39–1.43, a spread of 2.4 % (seed 2: 3.6 %)
     assert (max(ratios) - min(ratios)) / np.median(ratios) < 0.10
     assert not any(r.scale_restarted for r in results)
+
+
+def test_the_camera_height_makes_the_mono_steps_metric(urban, yolopoint):
+    # The same 60 frames in the map's own unit (the first baseline's): window ratios 1.39-1.43 (test above).
+    results = run_mono(urban, yolopoint, config=VOConfig(mode="mono", scale_source="camera_height"))
+    assert all(np.all(np.isfinite(r.T_world_cam)) for r in results)
+    tracked = [i for i, r in enumerate(results) if r.state in TRACKED]
+    ground = np.array([results[i].ground_points for i in tracked])
+    assert np.median(ground) >= 8 and np.mean(ground > 0) > 0.7
+    estimated = step_lengths(np.array([r.T_world_cam for r in results]))
+    true = step_lengths(urban.poses)
+    ratios = window_scale_ratios(estimated, true, tracked[0] + 5)
+    # measured: RATIOS
+    assert all(abs(ratio - 1) < 0.08 for ratio in ratios)
+    assert abs(estimated[tracked[0] + 5:].sum() / true[tracked[0] + 5:].sum() - 1) < 0.05
 
 
 def test_the_scale_of_mono_steps_holds_at_highway_speed(tmp_path, yolopoint):

@@ -70,10 +70,13 @@ class PipelineStats:
             "inliers": str(last.num_inliers) if last else "0",
             "state": state.value if state else "waiting",
             # Mono: tracking against an initialised map (false while initialising or lost), its points on the
-            # last frame, and how often the scale restarted.
+            # last frame, how often the scale restarted, and with scale_source camera_height the last frame's
+            # ground points and the metres per map unit applied.
             "initialized": str(state in (TrackingState.OK, TrackingState.WEAK)).lower(),
             "map_points": str(last.map_points) if last else "0",
             "scale_restarts": str(self.scale_restarts),
+            "ground_points": str(last.ground_points) if last else "0",
+            "scale_correction": f"{last.scale_correction:.4g}" if last else "1",
         }
         if paused:
             level, message = DiagnosticStatus.WARN, "paused: call ~/resume to go on"

@@ -405,8 +405,10 @@ class VoNode(Node):
                 return
             self._frame_index += 1
             if result.scale_restarted:
-                self.get_logger().warning(f"mono VO re-initialised at {stamp_s:.3f} s after losing track: the scale "
-                                          "restarted (steps from here have a new, unknown scale)")
+                self.get_logger().warning(
+                    f"mono VO re-initialised at {stamp_s:.3f} s after losing track: the scale restarted "
+                    + ("(the ground plane keeps it metric)" if self._config.scale_source == "camera_height"
+                       else "(steps from here have a new, unknown scale)"))
             self._publish(pending.left, left, result, stamp_s)
             self._last_stamp_s = stamp_s
         self._stats.frame_done(pending.received_monotonic, result)

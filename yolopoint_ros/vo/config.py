@@ -110,7 +110,7 @@ class VOConfig:
     # worlds: 1.65), and the filter's gain per accepted ground plane (0, 1] (the log scale moves this share of the way
     # to the measured one).
     mono_camera_height_m: float = 1.65
-    mono_ground_gain: float = 0.1
+    mono_ground_gain: float = 0.3
     # Mono: length given to the first initialisation's baseline, m (0, 1e4] (a known first-step distance).
     mono_initial_baseline_m: float = 1.0
     # Mono: an initialisation needs this parallax (deg, (0, 45]) at its mono_init_min_points-th most parallax

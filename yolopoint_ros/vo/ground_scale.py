@@ -45,9 +45,10 @@ def ground_candidates(points_cam: np.ndarray) -> np.ndarray:
 def fit_ground_plane(points_cam: np.ndarray) -> GroundPlane | None:
     """The ground plane under the camera, its normal the camera's down axis (a camera level with the road): the
     height that most candidates lie within the band of (a one-point RANSAC over all of them), then the median height
-    of those; None without enough ground points. A plane with its own normal (three-point RANSAC, refined on its
-    inliers) measured the scale 2-3x noisier: ~10 ground points a frame 8-30 m ahead do not fix a tilt
-    (docs/experiments.md, "Mono: a metric scale from the camera's height")."""
+    of those; None without enough ground points. A plane with its own normal (three-point RANSAC within 10° of the
+    down axis, refined on its inliers) measured the scale 1.7x noisier on `urban` s0 and found one on 8 of 296
+    `highway` s2 frames: ~10 ground points 8-30 m ahead do not fix a tilt (docs/experiments.md, "Mono: a metric
+    scale from the camera's height")."""
     index = ground_candidates(points_cam)
     if len(index) < _MIN_GROUND_POINTS:
         return None
@@ -65,7 +66,8 @@ def fit_ground_plane(points_cam: np.ndarray) -> GroundPlane | None:
 class GroundScale:
     """The mono map's metres per map unit from the camera's height: each accepted ground plane measures
     camera_height_m / distance, and the estimate moves toward it by `gain` in log scale (the first measurements
-    averaged: gain 1/k for the k-th while that is larger). 1 until the first plane."""
+    averaged: gain 1/k for the k-th while that is larger; again from k = 1 after the map's scale restarted). 1 until
+    the first plane."""
 
     def __init__(self, camera_height_m: float, gain: float):
         self.camera_height_m = camera_height_m
@@ -74,6 +76,11 @@ class GroundScale:
 
     def reset(self) -> None:
         self.scale = 1.0
+        self.measurements = 0
+
+    def restart(self) -> None:
+        """The map re-initialised with a new scale (its speed guessed over the lost frames): the next planes are
+        averaged from the first again, the estimate kept until then."""
         self.measurements = 0
 
     def update(self, points_cam: np.ndarray) -> GroundPlane | None:

@@ -498,6 +498,8 @@ class VisualOdometry:
         points_cam = mono.points_map @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
         ground_points = 0
         if self._ground is not None:
+            if mono.scale_restarted:
+                self._ground.restart()
             if mono.state in (TrackingState.OK, TrackingState.WEAK):
                 plane = self._ground.update(points_cam)
                 ground_points = plane.inliers if plane is not None else 0
