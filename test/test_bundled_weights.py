@@ -27,7 +27,7 @@ MAX_DRIFT_M = 0.25
 # Where the paper says learned keypoints should win: 40 frames (93 m) of held-out `highway` seed 45, stereo. Measured
 # frame-to-frame translation error (RMSE, kitti_eval's rpe_trans_m): bundled YOLOPoint-N 0.077 m, ORB 0.177 m
 # (0.44x: ORB's median step is as good, a few of its steps fail on the rails; t_rel over the 300 frames of that seed
-# 1.51 against 6.00 %, README model card).
+# then 1.51 against 6.00 %, today 0.328 against 8.40 %: README, "Stereo on the held-out set").
 HIGHWAY_FRAMES = 40
 MAX_STEP_ERROR_VS_ORB = 0.7
 

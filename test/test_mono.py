@@ -74,7 +74,7 @@ def window_scale_ratios(estimated: np.ndarray, true: np.ndarray, first: int) -> 
 
 @pytest.fixture(scope="module")
 def urban(tmp_path_factory) -> KittiSequence:
-    """60 frames of urban seed 1 at KITTI size (half size with ORB drifts 40–150 % in scale: see README)."""
+    """60 frames of urban seed 1 at KITTI size (at half size ORB's scale drifted 40–150 % when this was written)."""
     return render(tmp_path_factory.mktemp("urban"), "urban", 1, 60, size=(1241, 376))
 
 
