@@ -1,4 +1,5 @@
-# vo_node (yolopoint_vo) parameters with their defaults; `vo_node --help` describes each one.
+# vo_node (yolopoint_vo) parameters with their defaults, as `vo_node --params-yaml` writes them from the node's own
+# declarations (test_vo_node keeps this file equal to that output); `vo_node --help` gives each one's range.
 # Use: ros2 run yolopoint_ros vo_node --ros-args --params-file config/vo.yaml
 # class_names is read-only and comes from the frontend (the checkpoint's classes).
 yolopoint_vo:
@@ -13,33 +14,42 @@ yolopoint_vo:
     device: "auto"
     # QoS of the image/camera_info subscriptions: sensor_data (best effort) or reliable
     input_qos: "sensor_data"
-    # raw: sensor_msgs/Image on `image`; compressed: sensor_msgs/CompressedImage (JPEG/PNG) on `image/compressed` (image_transport's name, after remapping `image`)
+    # raw: sensor_msgs/Image on `image`; compressed: sensor_msgs/CompressedImage (JPEG/PNG) on `image/compressed`
+    # (image_transport's name, after remapping `image`)
     image_transport: "raw"
-    # true: the images are rectified (image_proc's image_rect, KITTI), P is used; false: raw images, keypoints are undistorted with camera_info's D, R and P before matching
+    # true: the images are rectified (image_proc's image_rect, KITTI), P is used; false: raw images, keypoints are
+    # undistorted with camera_info's D, R and P before matching
     rectified_images: true
     # left/right images kept while waiting for the other image of a stamp
     stereo_queue_size: 10
-    # stereo: largest stamp difference of a left/right pair; 0 = identical stamps (hardware-synchronised cameras); for free-running cameras keep it under half the frame period
+    # stereo: largest stamp difference of a left/right pair; 0 = identical stamps (hardware-synchronised cameras); for
+    # free-running cameras keep it under half the frame period
     stereo_max_interval_s: 0.0
-    # stereo: baseline (m) for a right camera_info whose P has no Tx (P[0,3] = 0); 0 = take it from the right camera_info
+    # stereo: baseline (m) for a right camera_info whose P has no Tx (P[0,3] = 0); 0 = take it from the right
+    # camera_info
     stereo_baseline_m: 0.0
     # frame_id of ~/odometry, ~/path and the parent of /tf
     odom_frame: "odom"
-    # the robot's body frame (REP-105): child_frame_id of ~/odometry and /tf, parent of the camera frame (the image's frame_id) on /tf_static
+    # the robot's body frame (REP-105): child_frame_id of ~/odometry and /tf, parent of the camera frame (the image's
+    # frame_id) on /tf_static
     base_frame: "base_link"
     # publish odom_frame -> base_frame on /tf per frame and base_frame -> camera on /tf_static
     publish_tf: true
     # mounting base_frame -> camera: the camera's position (m) in base_frame axes
     camera_mount_xyz: [0.0, 0.0, 0.0]
-    # mounting base_frame -> camera: roll, pitch, yaw (rad) of the camera's body axes (x forward) in base_frame axes; the optical rotation (z forward) is added
+    # mounting base_frame -> camera: roll, pitch, yaw (rad) of the camera's body axes (x forward) in base_frame axes;
+    # the optical rotation (z forward) is added
     camera_mount_rpy: [0.0, 0.0, 0.0]
-    # ground robot: odometry constrained to x, y and yaw in odom_frame (z, roll and pitch zero, as rtabmap's Force3DoF)
+    # ground robot: odometry constrained to x, y and yaw in odom_frame (z, roll and pitch zero, as rtabmap's
+    # Force3DoF)
     planar: false
     # poses kept in ~/path (oldest dropped first)
     path_length: 1000
-    # KITTI poses file (the camera's poses in odom, camera axes) written and flushed per frame; restarted by ~/reset and a bag loop; empty = none
+    # KITTI poses file (the camera's poses in odom, camera axes) written and flushed per frame; restarted by ~/reset
+    # and a bag loop; empty = none
     trajectory_file: ""
-    # stereo (left-right triangulation + PnP, metric) or mono (essential matrix, unit steps)
+    # stereo (left-right triangulation + PnP, metric) or mono (two-view initialisation, then PnP against triangulated
+    # points: one scale, not metric)
     mode: "stereo"
     # boxes of the dynamic filter: model (the frontend's) or none (no filtering)
     box_source: "model"
@@ -47,8 +57,8 @@ yolopoint_vo:
     dynamic_classes: ["Pedestrian", "Car", "Truck", "Cyclist", "Van", "Tram"]
     # boxes grow by this many pixels on every side before filtering
     box_margin_px: 5.0
-    # stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked car) is static for the
-    # frame: its keypoints are kept and its detection is not dynamic
+    # stereo: a dynamic box whose keypoints fit the motion of the static ones (a parked car) is static for the frame:
+    # its keypoints are kept and its detection is not dynamic
     box_motion_check: true
     # largest L2 distance of a float-descriptor match (SuperPoint 0.7)
     max_l2_distance: 0.7
@@ -64,8 +74,8 @@ yolopoint_vo:
     max_disparity_px: 256.0
     # stereo: triangulated points farther than this are not used
     max_depth_m: 80.0
-    # stereo: detect objects in the right image too; false: its keypoints only, masked through the left
-    # image's dynamic keypoints carried over from the previous frame (faster)
+    # stereo: detect objects in the right image too; false: its keypoints only, masked through the left image's
+    # dynamic keypoints carried over from the previous frame (faster)
     stereo_right_boxes: true
     # stereo, model boxes: a left keypoint matching one that was dynamic in the previous frame on a near vehicle (a
     # box half the image tall) stays dynamic (a truck beside the camera its box cuts or misses, while tracked; always
@@ -93,7 +103,8 @@ yolopoint_vo:
     essential_threshold_px: 1.0
     # mono initialisation: essential matrix RANSAC confidence
     essential_confidence: 0.999
-    # mono: length given to the first initialisation's baseline (the map's scale; metric only if it is the true distance)
+    # mono: length given to the first initialisation's baseline (the map's scale; metric only if it is the true
+    # distance)
     mono_initial_baseline_m: 1.0
     # mono: parallax an initialisation and a new map point need
     mono_min_parallax_deg: 1.0
@@ -111,22 +122,26 @@ yolopoint_vo:
     sigma_rotation_deg: 0.1
     # inlier count at which the step sigmas apply (they scale with 1/inliers)
     reference_inliers: 200
-    # variance factor of a LOST step (whose sigmas are the guessed step's length and angle on top of a one-inlier step's)
+    # variance factor of a LOST step (whose sigmas are the guessed step's length and angle on top of a one-inlier
+    # step's)
     lost_covariance_scale: 1.0
-    # Settings of the yolopoint frontend. -1 = from the weights (detection_threshold, nms_radius, conf_thres_box):
-    # the values the checkpoint carries (the bundled model: 0.005, 4, 0.4), else the official 0.12, 8, 0.4
+    # the yolopoint frontend's settings (the yolopoint.* parameters)
     yolopoint:
-      # keypoint heatmap probability to keep a point; -1 = from the weights
+      # keypoint heatmap probability to keep a point; -1 = from the weights: the value the checkpoint carries (the
+      # bundled model: 0.005), else the official 0.12
       detection_threshold: -1.0
-      # keypoint NMS radius (px); -1 = from the weights
+      # keypoint NMS radius (px); -1 = from the weights: the value the checkpoint carries (the bundled model: 4), else
+      # the official 8
       nms_radius: -1
       # points this close to the border are dropped (px)
       remove_borders: 4
       # best points kept per image; -1 keeps all
       max_keypoints: -1
-      # each kept heatmap peak moved to its sub-pixel position (a parabola through the log heatmap and its neighbours, per axis)
+      # each kept heatmap peak moved to its sub-pixel position (a parabola through the log heatmap and its neighbours,
+      # per axis)
       subpixel: false
-      # objectness x class score to keep a box; -1 = from the weights
+      # objectness x class score to keep a box; -1 = from the weights: the value the checkpoint carries (the bundled
+      # model: 0.4), else the official 0.4
       conf_thres_box: -1.0
       # box NMS IoU threshold
       iou_thres_box: 0.45
@@ -138,5 +153,5 @@ yolopoint_vo:
       resize_mode: "crop"
       # half-precision network on CUDA
       fp16: false
-      # how the network runs: auto, eager, fused, channels_last or onnx (auto = the fastest measured)
+      # how the network runs; auto = the fastest measured
       backend: "auto"

@@ -470,9 +470,12 @@ def flatten(params: dict, prefix: str = "") -> dict:
     return flat
 
 
-def test_vo_yaml_holds_every_parameter_with_its_default():
+def test_vo_yaml_holds_every_parameter_with_its_default_and_description(capsys):
     import yaml
 
+    assert main(["--params-yaml"]) == 0
+    assert (CONFIG / "vo.yaml").read_text() == capsys.readouterr().out, (
+        "config/vo.yaml differs from the node's declarations: rewrite it with `vo_node --params-yaml > config/vo.yaml`")
     values = flatten(yaml.safe_load((CONFIG / "vo.yaml").read_text())["yolopoint_vo"]["ros__parameters"])
     defaults = {spec.name: list(spec.default) if isinstance(spec.default, tuple) else spec.default
                 for spec in ALL_PARAMS}

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import textwrap
 from dataclasses import dataclass
 
 from yolopoint_ros.features.yolopoint_config import BACKENDS, OFFICIAL_SETTINGS, RESIZE_MODES, WEIGHT_SETTINGS
@@ -200,6 +202,50 @@ def vo_config_from(values: dict[str, ParamValue]) -> VOConfig:
     kwargs = {spec.name: values[spec.name] for spec in VO_PARAMS}
     kwargs["dynamic_classes"] = tuple(kwargs["dynamic_classes"])
     return VOConfig(**kwargs)
+
+
+PARAMS_YAML_HEADER = """\
+# vo_node (yolopoint_vo) parameters with their defaults, as `vo_node --params-yaml` writes them from the node's own
+# declarations (test_vo_node keeps this file equal to that output); `vo_node --help` gives each one's range.
+# Use: ros2 run yolopoint_ros vo_node --ros-args --params-file config/vo.yaml
+# class_names is read-only and comes from the frontend (the checkpoint's classes).
+yolopoint_vo:
+  ros__parameters:
+"""
+
+
+def params_yaml() -> str:
+    """A ROS 2 parameters file that sets every parameter to its default, each under its description."""
+    lines = [PARAMS_YAML_HEADER.rstrip("\n")]
+    for spec in NODE_PARAMS + VO_PARAMS:
+        lines += _yaml_entry(spec.name, spec.default, spec.description, "    ")
+    lines.append("    # " + YOLOPOINT_SECTION_COMMENT)
+    lines.append("    " + YOLOPOINT_PREFIX.rstrip(".") + ":")
+    for spec in YOLOPOINT_PARAMS:
+        lines += _yaml_entry(spec.name.removeprefix(YOLOPOINT_PREFIX), spec.default,
+                             spec.description.removeprefix("yolopoint: "), "      ")
+    return "\n".join(lines) + "\n"
+
+
+YOLOPOINT_SECTION_COMMENT = "the yolopoint frontend's settings (the yolopoint.* parameters)"
+
+
+def _yaml_entry(key: str, value: ParamValue, description: str, indent: str) -> list[str]:
+    comment = textwrap.wrap(description, width=118 - len(indent) - 2, break_on_hyphens=False)
+    return [f"{indent}# {line}" for line in comment] + [f"{indent}{key}: {_yaml_value(value)}"]
+
+
+def _yaml_value(value: ParamValue) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_yaml_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, float):
+        mantissa, _, exponent = repr(value).partition("e")  # YAML 1.1 reads 1e-05 as a string, 1.0e-05 as a float
+        return mantissa + ("" if "." in mantissa else ".0") + (f"e{exponent}" if exponent else "")
+    return str(value)
 
 
 def help_text() -> str:

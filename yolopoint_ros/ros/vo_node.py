@@ -67,6 +67,7 @@ from yolopoint_ros.ros.parameters import (
     YOLOPOINT_PREFIX,
     ParamSpec,
     help_text,
+    params_yaml,
     vo_config_from,
     yolopoint_settings_from,
 )
@@ -623,15 +624,21 @@ def _parse_args(argv: list[str]) -> argparse.Namespace:
                     "/tf, /tf_static, /diagnostics; subscribes ~/set_pose; services ~/reset, ~/pause, ~/resume.",
         epilog="usage with ROS arguments:\n  vo_node --ros-args --params-file config/vo.yaml "
                "-r left/image_rect:=/cam/left/image_rect ...\n\nparameters:\n" + help_text())
+    parser.add_argument("--params-yaml", action="store_true",
+                        help="print a parameters file with every parameter at its default under its description "
+                             "(config/vo.yaml is this output) and exit")
     return parser.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> int:
     own_args, ros_args = split_ros_args(sys.argv[1:] if argv is None else list(argv))
     try:
-        _parse_args(own_args)
+        args = _parse_args(own_args)
     except SystemExit as exc:  # --help, or an unknown argument
         return int(exc.code or 0)
+    if args.params_yaml:
+        print(params_yaml(), end="")
+        return 0
     stop = stop_on_signals()  # SIGINT/SIGTERM: the worker finishes its frame, then the node goes, quietly
     node = None
     try:
