@@ -198,6 +198,16 @@ def test_a_black_frame_is_lost_then_mono_reinitialises_and_reports_the_scale_res
     assert np.all(np.diff(z[black - 5:]) > 0)
 
 
+def test_the_pose_stays_a_rigid_motion_through_a_long_loss(urban, yolopoint):
+    # Each lost frame's constant-velocity step was recovered from the poses it was composed into, so the rotation's
+    # rounding error doubled a frame (highway seed 5: R^T R - I 3e-7 after 10 lost frames; 40 would be ~0.1).
+    results = run_mono(urban, yolopoint, black=tuple(range(12, 52)))
+    assert sum(r.state is TrackingState.LOST for r in results) >= 40
+    for r in results:
+        R = r.T_world_cam[:3, :3]
+        assert np.abs(R.T @ R - np.eye(3)).max() < 1e-9 and abs(np.linalg.det(R) - 1.0) < 1e-9
+
+
 def test_a_loss_inside_a_turn_takes_no_wrong_rotation_from_the_lost_frames_or_the_reinitialisation(tmp_path,
                                                                                                     yolopoint):
     # Frames 100-129 of urban seed 81 (a development world): at 117 the ego starts a 1.84°/frame turn while a

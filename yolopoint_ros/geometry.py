@@ -1,6 +1,6 @@
-"""Geometry shared by every layer: 4×4 transforms, the pose of a 3×4 projection, cross-product matrices, rotation
-<-> quaternion / rotation vector / roll-pitch-yaw, a motion scaled at constant velocity, slerp, the adjoint,
-homography warps."""
+"""Geometry shared by every layer: 4×4 transforms (their inverse, the nearest rigid one), the pose of a 3×4
+projection, cross-product matrices, rotation <-> quaternion / rotation vector / roll-pitch-yaw, a motion scaled at
+constant velocity, slerp, the adjoint, homography warps."""
 
 from __future__ import annotations
 
@@ -17,6 +17,15 @@ def invert_transform(T: np.ndarray) -> np.ndarray:
     inverse[:3, :3] = R.T
     inverse[:3, 3] = -R.T @ T[:3, 3]
     return inverse
+
+
+def nearest_rigid(T: np.ndarray) -> np.ndarray:
+    """T with its rotation replaced by the nearest rotation matrix (SVD): a pose composed of many steps drifts off
+    SO(3) by rounding, and a step recovered from such poses carries that drift on (mono's lost frames doubled it)."""
+    u, _, vt = np.linalg.svd(T[:3, :3])
+    rigid = T.copy()
+    rigid[:3, :3] = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    return rigid
 
 
 def pose_from_projection(P: np.ndarray) -> np.ndarray:

@@ -12,7 +12,13 @@ import numpy as np
 
 from yolopoint_ros.camera import Camera
 from yolopoint_ros.features.base import Features
-from yolopoint_ros.geometry import invert_transform, pose_from_projection, rotation_vector, scaled_motion
+from yolopoint_ros.geometry import (
+    invert_transform,
+    nearest_rigid,
+    pose_from_projection,
+    rotation_vector,
+    scaled_motion,
+)
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.local_refinement import refine_pose_and_points
 from yolopoint_ros.vo.matching import Matches, match_features, mutual_nearest_pairs, pair_distances
@@ -425,6 +431,7 @@ class MonoMap:
 
     def _advance(self, state: TrackingState, T_map_cur: np.ndarray, inliers: np.ndarray, tracks: _Tracks,
                  features: Features, track_ids: np.ndarray, scale_restarted: bool) -> MonoStep:
+        T_map_cur = nearest_rigid(T_map_cur)
         T_prev_cam = invert_transform(self._T_map_cam) @ T_map_cur
         if state in (TrackingState.OK, TrackingState.WEAK):
             self._last_step = T_prev_cam

@@ -13,7 +13,7 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
-from yolopoint_ros.geometry import invert_transform, scaled_motion
+from yolopoint_ros.geometry import invert_transform, nearest_rigid, scaled_motion
 from yolopoint_ros.vo.box_motion import static_boxes, stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes, keypoints_in_each_box
@@ -219,7 +219,7 @@ class VisualOdometry:
         if state in (TrackingState.OK, TrackingState.WEAK):
             self._good_steps = [*self._good_steps[1 - PRIOR_STEPS:], _GoodStep(step, interval_s)]
         self._previous_stamp_s = frame.stamp_s
-        self._T_world_cam = self._T_world_cam @ step
+        self._T_world_cam = nearest_rigid(self._T_world_cam @ step)
         self._previous = _Tracked(left, track_ids, points_cam)
         self._previous_dynamic = _Dynamic(dynamic, dynamic_points, near)
         if state is TrackingState.LOST:
