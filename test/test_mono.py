@@ -75,7 +75,7 @@ def window_scale_ratios(estimated: np.ndarray, true: np.ndarray, first: int) -> 
 
 @pytest.fixture(scope="module")
 def urban(tmp_path_factory) -> KittiSequence:
-    """60 frames of urban seed 1 at KITTI size (half size with ORB drifts 40–150 % in scale: see README)."""
+    """60 frames of urban seed 1 at KITTI size (at half size ORB's scale drifted 40–150 % when this was written)."""
     return render(tmp_path_factory.mktemp("urban"), "urban", 1, 60, size=(1241, 376))
 
 
@@ -212,6 +212,16 @@ def test_a_black_frame_is_lost_then_mono_reinitialises_and_reports_the_scale_res
     # The odometry goes on through the gap: no jump back to the origin, forward motion afterwards.
     z = np.array([r.T_world_cam[2, 3] for r in results])
     assert np.all(np.diff(z[black - 5:]) > 0)
+
+
+def test_the_pose_stays_a_rigid_motion_through_a_long_loss(urban, yolopoint):
+    # Each lost frame's constant-velocity step was recovered from the poses it was composed into, so the rotation's
+    # rounding error doubled a frame (highway seed 5: R^T R - I 3e-7 after 10 lost frames; 40 would be ~0.1).
+    results = run_mono(urban, yolopoint, black=tuple(range(12, 52)))
+    assert sum(r.state is TrackingState.LOST for r in results) >= 40
+    for r in results:
+        R = r.T_world_cam[:3, :3]
+        assert np.abs(R.T @ R - np.eye(3)).max() < 1e-9 and abs(np.linalg.det(R) - 1.0) < 1e-9
 
 
 def test_a_loss_inside_a_turn_takes_no_wrong_rotation_from_the_lost_frames_or_the_reinitialisation(tmp_path,
