@@ -75,6 +75,16 @@ def test_mono_with_ground_truth_scale_states_its_scale_source(wall_sequence, tmp
     np.testing.assert_allclose(steps, STEP_M, rtol=1e-6)
 
 
+def test_mono_with_the_camera_height_states_it_and_writes_the_ground_columns(wall_sequence, tmp_path, capsys):
+    trajectory, timings = tmp_path / "traj.txt", tmp_path / "timings.csv"
+    assert main([str(wall_sequence), "--output", str(trajectory), "--timings", str(timings), "--frontend", "orb",
+                 "--mode", "mono", "--scale", "camera_height", "--camera-height", "1.2", "--no-progress"]) == 0
+    assert "scale source: the ground plane 1.2 m under the camera (metric)" in capsys.readouterr().out
+    rows = read_rows(timings)
+    assert all(int(row["ground_points"]) >= 0 and float(row["scale_correction"]) > 0 for row in rows)
+    assert np.all(np.isfinite(read_poses(trajectory)))
+
+
 @pytest.mark.parametrize(("extra", "message"), [
     (["--frontend", "yolopoint", "--weights", "missing.pth.tar"], "missing.pth.tar: checkpoint not found"),
     (["--frames", "3"], "--frames"),
