@@ -108,7 +108,8 @@ def test_the_camera_height_makes_the_mono_steps_metric(urban, yolopoint):
     estimated = step_lengths(np.array([r.T_world_cam for r in results]))
     true = step_lengths(urban.poses)
     ratios = window_scale_ratios(estimated, true, tracked[0] + 5)
-    # measured: RATIOS
+    # measured: ratios 0.996-1.052, the path 2.9 % long; 19 ground points a frame (median), a plane on 93 % of the
+    # tracked frames
     assert all(abs(ratio - 1) < 0.08 for ratio in ratios)
     assert abs(estimated[tracked[0] + 5:].sum() / true[tracked[0] + 5:].sum() - 1) < 0.05
 
