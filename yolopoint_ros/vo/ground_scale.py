@@ -1,0 +1,95 @@
+"""Mono scale from the camera's height above the ground (VISO2-M; Song & Chandraker, CVPR 2014): per tracked frame,
+the ground plane fitted to the map points below the camera, and the scale that puts it at the known height, filtered.
+
+The mono map is similarity-invariant (PnP, triangulation and every threshold work in pixels; no length in metres enters
+after the first baseline), so scaling the map about the current camera changes no decision: the scale is applied to
+the map's output (steps and points) instead, and the tracking stays the map scale's to the last bit."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Ground candidates: map points whose ray runs at least this far below the optical axis (deg; a camera 1.65 m over
+# the road sees it within ~31 m) and at most this far from the image's middle column (its tangent: x/z; the road and
+# the sidewalks, not the facades).
+_BELOW_AXIS_DEG = 3.0
+_LATERAL_TAN = 1.0
+# The ground's points lie within this share of its distance from it (the sidewalks stand 0.12 m, 7 % of 1.65 m,
+# above the road); a plane needs this many of them, and this share of the candidates.
+_INLIER_BAND = 0.05
+_MIN_GROUND_POINTS = 8
+_MIN_INLIER_SHARE = 0.3
+
+
+@dataclass(frozen=True)
+class GroundPlane:
+    """The ground plane under the camera, y = distance in the camera frame (y down), in the map's unit; the
+    candidates it was found among and its inliers."""
+
+    distance: float
+    candidates: int
+    inliers: int
+
+
+def ground_candidates(points_cam: np.ndarray) -> np.ndarray:
+    """Indices of the finite points (camera frame, y down, z forward) that may lie on the ground."""
+    finite = np.isfinite(points_cam).all(axis=1) & (points_cam[:, 2] > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        below = points_cam[:, 1] / points_cam[:, 2] > np.tan(np.radians(_BELOW_AXIS_DEG))
+        central = np.abs(points_cam[:, 0] / points_cam[:, 2]) < _LATERAL_TAN
+    return np.flatnonzero(finite & below & central)
+
+
+def fit_ground_plane(points_cam: np.ndarray) -> GroundPlane | None:
+    """The ground plane under the camera, its normal the camera's down axis (a camera level with the road): the
+    height that most candidates lie within the band of (a one-point RANSAC over all of them), then the median height
+    of those; None without enough ground points. A plane with its own normal (three-point RANSAC within 10° of the
+    down axis, refined on its inliers) measured the scale 1.7x noisier on `urban` s0 and found one on 8 of 296
+    `highway` s2 frames: ~10 ground points 8-30 m ahead do not fix a tilt (docs/experiments.md, "Mono: a metric
+    scale from the camera's height")."""
+    index = ground_candidates(points_cam)
+    if len(index) < _MIN_GROUND_POINTS:
+        return None
+    heights = points_cam[index, 1]
+    support = (np.abs(heights[None, :] - heights[:, None]) <= _INLIER_BAND * heights[:, None]).sum(axis=1)
+    distance = float(np.median(heights[np.abs(heights - heights[np.argmax(support)])
+                                       <= _INLIER_BAND * heights[np.argmax(support)]]))
+    inliers = np.abs(heights - distance) <= _INLIER_BAND * distance
+    count = int(inliers.sum())
+    if count < _MIN_GROUND_POINTS or count < _MIN_INLIER_SHARE * len(index):
+        return None
+    return GroundPlane(float(np.median(heights[inliers])), len(index), count)
+
+
+class GroundScale:
+    """The mono map's metres per map unit from the camera's height: each accepted ground plane measures
+    camera_height_m / distance, and the estimate moves toward it by `gain` in log scale (the first measurements
+    averaged: gain 1/k for the k-th while that is larger; again from k = 1 after the map's scale restarted). 1 until
+    the first plane."""
+
+    def __init__(self, camera_height_m: float, gain: float):
+        self.camera_height_m = camera_height_m
+        self.gain = gain
+        self.reset()
+
+    def reset(self) -> None:
+        self.scale = 1.0
+        self.measurements = 0
+
+    def restart(self) -> None:
+        """The map re-initialised with a new scale (its speed guessed over the lost frames): the next planes are
+        averaged from the first again, the estimate kept until then."""
+        self.measurements = 0
+
+    def update(self, points_cam: np.ndarray) -> GroundPlane | None:
+        """Measure on a tracked frame's map points (camera frame, the map's unit); the plane, or None."""
+        plane = fit_ground_plane(points_cam)
+        if plane is None:
+            return None
+        self.measurements += 1
+        gain = max(self.gain, 1.0 / self.measurements)
+        measured = np.log(self.camera_height_m / plane.distance)
+        self.scale = float(np.exp(np.log(self.scale) + gain * (measured - np.log(self.scale))))
+        return plane
