@@ -14,3 +14,7 @@ yolopoint_vo:
     max_disparity_px: 256.0
     box_source: "model"
     dynamic_classes: ["Pedestrian", "Car", "Truck", "Cyclist", "Van", "Tram"]
+    # With mode:=mono (one camera: remap image, camera_info): metres from the road, KITTI's cameras being 1.65 m
+    # above it (README, "Mono on held-out and fresh seeds").
+    scale_source: "camera_height"
+    mono_camera_height_m: 1.65
