@@ -1,9 +1,11 @@
 """The camera-height scale's ground plane and filter on known points: the road under the camera is found among
-sidewalk, facade and mismatched points, too few ground points give no plane, and the filter moves in log scale."""
+sidewalk, facade and mismatched points, also by a pitched camera that knows its mounting, too few ground points give
+no plane, and the filter moves in log scale."""
 
 import numpy as np
 
-from yolopoint_ros.vo.ground_scale import GroundScale, fit_ground_plane
+from yolopoint_ros.geometry import R_BODY_OPTICAL
+from yolopoint_ros.vo.ground_scale import GroundScale, down_axis_of_mounting, fit_ground_plane
 
 
 def street_points(height: float, rng: np.random.Generator) -> np.ndarray:
@@ -25,6 +27,29 @@ def test_the_road_under_the_camera_is_found_among_sidewalk_facade_and_wrong_poin
         plane = fit_ground_plane(street_points(height, rng))
         assert plane is not None and abs(plane.distance / height - 1) < 0.01
         assert 15 <= plane.inliers <= 22
+
+
+def pitched_down(degrees: float) -> np.ndarray:
+    """Columns: the axes of a camera pitched down by `degrees`, in the frame of a level one (y down, z forward)."""
+    a = np.radians(degrees)
+    return np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]]).T
+
+
+def test_a_pitched_camera_finds_the_road_along_the_normal_its_mounting_gives():
+    rng = np.random.default_rng(6)
+    level = street_points(1.65, rng)
+    for pitch in (-5.0, 4.0, 12.0):
+        R_level_cam = pitched_down(pitch)
+        points_cam = level @ R_level_cam  # each row: R_level_cam^T @ point
+        T_base_cam = np.eye(4)
+        T_base_cam[:3, :3] = R_BODY_OPTICAL @ R_level_cam  # base_link: x forward, z up, the ground's normal
+        down = down_axis_of_mounting(T_base_cam)
+        assert np.allclose(down, [0.0, np.cos(np.radians(pitch)), np.sin(np.radians(pitch))])
+        plane = fit_ground_plane(points_cam, down)
+        assert plane is not None and abs(plane.distance / 1.65 - 1) < 0.01
+        # Taken as level, the same camera measures the road's points at other heights: no plane, or a wrong one.
+        as_level = fit_ground_plane(points_cam)
+        assert as_level is None or abs(as_level.distance / 1.65 - 1) > 0.05
 
 
 def test_too_few_ground_points_give_no_plane():

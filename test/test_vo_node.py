@@ -214,6 +214,20 @@ def nodes(client, tmp_path_factory):
         assert node.stop() == 0, node.log_text()[-3000:]
 
 
+def test_a_camera_that_sees_no_ground_is_told_once_and_the_mono_node_goes_on(client, tmp_path):
+    # scale_source camera_height measures heights along the mounting's up axis; a camera looking straight down at the
+    # floor sees no ground ahead: one error naming the fix, and the frames are still processed.
+    node = VoNodeProcess(client, "floor", tmp_path / "floor.log",
+                         ["mode:=mono", "scale_source:=camera_height", "camera_mount_rpy:=[0.0, 1.5707963, 0.0]"])
+    try:
+        node.wait_until_connected(("image", "camera_info"))
+        for i in range(3):
+            node.send_and_wait(1_000_000_000 + 100_000_000 * i, 0.1 * i, stereo=False)
+        assert node.log_text().count("sees no ground ahead to take the scale from: use scale_source map") == 1
+    finally:
+        assert node.stop() == 0, node.log_text()[-3000:]
+
+
 def reset(client: Node, node: VoNodeProcess) -> Trigger.Response:
     service = client.create_client(Trigger, node.topic("reset"))
     assert service.wait_for_service(timeout_sec=TIMEOUT_S)

@@ -396,6 +396,8 @@ class VoNode(Node):
                     self._restart_locked()
                 self._vo = VisualOdometry(self._frontend, camera, self._config)
                 self._vo_camera = camera
+                if self._mount is not None:
+                    self._mount_vo()
             result = self._vo.process(Frame(stamp_s, left, right, index=self._frame_index))
             if not all(np.all(np.isfinite(a)) for a in (result.T_world_cam, result.T_prev_cam, result.covariance)):
                 # Never publish NaN: restart the engine rather than poison every later pose.
@@ -479,6 +481,15 @@ class VoNode(Node):
         while not self._tf.knows(base_frame) and time.monotonic() - since < MOUNT_WAIT_S:
             rclpy.spin_once(self, timeout_sec=0.05)
 
+    def _mount_vo(self) -> None:
+        """Tell the VO engine the mounting (mono's camera-height scale measures heights along the base's z axis)."""
+        if self._vo is None:
+            return
+        try:
+            self._vo.set_mounting(self._odometry.T_base_cam)
+        except ConfigError as exc:
+            self.get_logger().error(f"{exc}; the scale is measured as for a level camera", once=True)
+
     def _decide_mount(self, base_frame: str, header: Header) -> None:
         """The mounting base -> camera for these frames: from TF when another node publishes it (e.g.
         robot_state_publisher), else the camera_mount_* parameters, which the node then publishes on /tf_static."""
@@ -491,6 +502,7 @@ class VoNode(Node):
                 f"{base_frame!r}: give the camera driver a frame_id of its own (e.g. camera_optical_frame); the "
                 "camera_mount_* parameters are used and /tf_static is not published", once=True)
             self._odometry.T_base_cam, self._mount = self._mount_parameters, (base_frame, camera_frame, False)
+            self._mount_vo()
             return
         try:
             T_base_cam = self._tf.lookup(base_frame, camera_frame, header.stamp.sec * 1_000_000_000
@@ -499,6 +511,7 @@ class VoNode(Node):
         except TransformError:
             T_base_cam, source = self._mount_parameters, "the camera_mount_* parameters"
         self._odometry.T_base_cam, self._mount = T_base_cam, (base_frame, camera_frame, source != "TF")
+        self._mount_vo()
         xyz, rotvec = T_base_cam[:3, 3], rotation_vector(T_base_cam[:3, :3])
         self.get_logger().info(f"camera mounting {base_frame} -> {camera_frame} from {source}: "
                                f"xyz {np.round(xyz, 4).tolist()} m, rotation vector {np.round(rotvec, 4).tolist()} rad")

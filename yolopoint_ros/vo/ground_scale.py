@@ -25,34 +25,56 @@ _MIN_INLIER_SHARE = 0.3
 
 @dataclass(frozen=True)
 class GroundPlane:
-    """The ground plane under the camera, y = distance in the camera frame (y down), in the map's unit; the
-    candidates it was found among and its inliers."""
+    """The ground plane under the camera, `distance` from it along the ground's downward normal, in the map's unit;
+    the candidates it was found among and its inliers."""
 
     distance: float
     candidates: int
     inliers: int
 
 
-def ground_candidates(points_cam: np.ndarray) -> np.ndarray:
-    """Indices of the finite points (camera frame, y down, z forward) that may lie on the ground."""
-    finite = np.isfinite(points_cam).all(axis=1) & (points_cam[:, 2] > 0)
+# The ground's downward normal in the frame of a camera level with it (optical axes: y down).
+LEVEL_DOWN = np.array([0.0, 1.0, 0.0])
+
+
+def down_axis_of_mounting(T_base_cam: np.ndarray) -> np.ndarray:
+    """The ground's downward normal in the camera frame, for a camera mounted on a base whose z axis is the ground's
+    normal (REP-103: base_link / base_footprint on a robot or a car that stands on it)."""
+    return T_base_cam[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+
+
+def _ground_axes(down_cam: np.ndarray) -> np.ndarray:
+    """3×3 rows: the camera's lateral, downward and forward directions level with the ground (x right, y down, z
+    forward for a level camera): the optical axis with its downward part taken out, and their cross product."""
+    down = down_cam / np.linalg.norm(down_cam)
+    forward = np.array([0.0, 0.0, 1.0]) - down[2] * down
+    forward /= np.linalg.norm(forward)
+    return np.stack([np.cross(down, forward), down, forward])
+
+
+def ground_candidates(points_cam: np.ndarray, down_cam: np.ndarray = LEVEL_DOWN) -> np.ndarray:
+    """Indices of the finite points (camera frame) that may lie on the ground: ahead of the camera, at least
+    _BELOW_AXIS_DEG below the level through it and within _LATERAL_TAN of the straight-ahead direction."""
+    level = points_cam @ _ground_axes(down_cam).T  # lateral, down, forward
+    finite = np.isfinite(level).all(axis=1) & (level[:, 2] > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        below = points_cam[:, 1] / points_cam[:, 2] > np.tan(np.radians(_BELOW_AXIS_DEG))
-        central = np.abs(points_cam[:, 0] / points_cam[:, 2]) < _LATERAL_TAN
+        below = level[:, 1] / level[:, 2] > np.tan(np.radians(_BELOW_AXIS_DEG))
+        central = np.abs(level[:, 0] / level[:, 2]) < _LATERAL_TAN
     return np.flatnonzero(finite & below & central)
 
 
-def fit_ground_plane(points_cam: np.ndarray) -> GroundPlane | None:
-    """The ground plane under the camera, its normal the camera's down axis (a camera level with the road): the
-    height that most candidates lie within the band of (a one-point RANSAC over all of them), then the median height
-    of those; None without enough ground points. A plane with its own normal (three-point RANSAC within 10° of the
-    down axis, refined on its inliers) measured the scale 1.7x noisier on `urban` s0 and found one on 8 of 296
-    `highway` s2 frames: ~10 ground points 8-30 m ahead do not fix a tilt (docs/experiments.md, "Mono: a metric
-    scale from the camera's height")."""
-    index = ground_candidates(points_cam)
+def fit_ground_plane(points_cam: np.ndarray, down_cam: np.ndarray = LEVEL_DOWN) -> GroundPlane | None:
+    """The ground plane under the camera, its normal `down_cam` (the ground's downward normal in the camera frame:
+    the camera's y axis for a camera level with the road, else from its mounting, `down_axis_of_mounting`): the
+    height along it that most candidates lie within the band of (a one-point RANSAC over all of them), then the
+    median height of those; None without enough ground points. A plane with its own normal (three-point RANSAC
+    within 10° of the down axis, refined on its inliers) measured the scale 1.7x noisier on `urban` s0 and found one
+    on 8 of 296 `highway` s2 frames: ~10 ground points 8-30 m ahead do not fix a tilt (docs/experiments.md, "Mono:
+    a metric scale from the camera's height")."""
+    index = ground_candidates(points_cam, down_cam)
     if len(index) < _MIN_GROUND_POINTS:
         return None
-    heights = points_cam[index, 1]
+    heights = points_cam[index] @ (down_cam / np.linalg.norm(down_cam))
     support = (np.abs(heights[None, :] - heights[:, None]) <= _INLIER_BAND * heights[:, None]).sum(axis=1)
     distance = float(np.median(heights[np.abs(heights - heights[np.argmax(support)])
                                        <= _INLIER_BAND * heights[np.argmax(support)]]))
@@ -72,6 +94,7 @@ class GroundScale:
     def __init__(self, camera_height_m: float, gain: float):
         self.camera_height_m = camera_height_m
         self.gain = gain
+        self.down_cam = LEVEL_DOWN  # the ground's downward normal in the camera frame (set_mounting)
         self.reset()
 
     def reset(self) -> None:
@@ -85,7 +108,7 @@ class GroundScale:
 
     def update(self, points_cam: np.ndarray) -> GroundPlane | None:
         """Measure on a tracked frame's map points (camera frame, the map's unit); the plane, or None."""
-        plane = fit_ground_plane(points_cam)
+        plane = fit_ground_plane(points_cam, self.down_cam)
         if plane is None:
             return None
         self.measurements += 1
