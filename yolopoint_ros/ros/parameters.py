@@ -219,6 +219,7 @@ PARAMS_YAML_HEADER = """\
 yolopoint_vo:
   ros__parameters:
 """
+YOLOPOINT_SECTION_COMMENT = "the yolopoint frontend's settings (the yolopoint.* parameters)"
 
 
 def params_yaml() -> str:
@@ -232,9 +233,6 @@ def params_yaml() -> str:
         lines += _yaml_entry(spec.name.removeprefix(YOLOPOINT_PREFIX), spec.default,
                              spec.description.removeprefix("yolopoint: "), "      ")
     return "\n".join(lines) + "\n"
-
-
-YOLOPOINT_SECTION_COMMENT = "the yolopoint frontend's settings (the yolopoint.* parameters)"
 
 
 def _yaml_entry(key: str, value: ParamValue, description: str, indent: str) -> list[str]:

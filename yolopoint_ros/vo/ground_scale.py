@@ -11,6 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from yolopoint_ros.errors import ConfigError
+from yolopoint_ros.geometry import rotation_vector
+
 # Ground candidates: map points whose ray runs at least this far below the optical axis (deg; a camera 1.65 m over
 # the road sees it within ~31 m) and at most this far from the image's middle column (its tangent: x/z; the road and
 # the sidewalks, not the facades).
@@ -21,6 +24,9 @@ _LATERAL_TAN = 1.0
 _INLIER_BAND = 0.05
 _MIN_GROUND_POINTS = 8
 _MIN_INLIER_SHARE = 0.3
+# The heights are taken along the mounting's up axis only where the optical axis is at least this far from it (deg):
+# nearer, the camera sees no ground ahead.
+_MIN_GROUND_VIEW_DEG = 10.0
 
 
 @dataclass(frozen=True)
@@ -52,10 +58,10 @@ def _ground_axes(down_cam: np.ndarray) -> np.ndarray:
     return np.stack([np.cross(down, forward), down, forward])
 
 
-def ground_candidates(points_cam: np.ndarray, down_cam: np.ndarray = LEVEL_DOWN) -> np.ndarray:
-    """Indices of the finite points (camera frame) that may lie on the ground: ahead of the camera, at least
-    _BELOW_AXIS_DEG below the level through it and within _LATERAL_TAN of the straight-ahead direction."""
-    level = points_cam @ _ground_axes(down_cam).T  # lateral, down, forward
+def _candidates(level: np.ndarray) -> np.ndarray:
+    """Indices of the finite points (lateral, down, forward coordinates level with the ground) that may lie on it:
+    ahead of the camera, at least _BELOW_AXIS_DEG below the level through it and within _LATERAL_TAN of the
+    straight-ahead direction."""
     finite = np.isfinite(level).all(axis=1) & (level[:, 2] > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         below = level[:, 1] / level[:, 2] > np.tan(np.radians(_BELOW_AXIS_DEG))
@@ -71,13 +77,14 @@ def fit_ground_plane(points_cam: np.ndarray, down_cam: np.ndarray = LEVEL_DOWN) 
     within 10° of the down axis, refined on its inliers) measured the scale 1.7x noisier on `urban` s0 and found one
     on 8 of 296 `highway` s2 frames: ~10 ground points 8-30 m ahead do not fix a tilt (docs/experiments.md, "Mono:
     a metric scale from the camera's height")."""
-    index = ground_candidates(points_cam, down_cam)
+    level = points_cam @ _ground_axes(down_cam).T  # lateral, down, forward
+    index = _candidates(level)
     if len(index) < _MIN_GROUND_POINTS:
         return None
-    heights = points_cam[index] @ (down_cam / np.linalg.norm(down_cam))
+    heights = level[index, 1]
     support = (np.abs(heights[None, :] - heights[:, None]) <= _INLIER_BAND * heights[:, None]).sum(axis=1)
-    distance = float(np.median(heights[np.abs(heights - heights[np.argmax(support)])
-                                       <= _INLIER_BAND * heights[np.argmax(support)]]))
+    best = heights[np.argmax(support)]
+    distance = float(np.median(heights[np.abs(heights - best) <= _INLIER_BAND * best]))
     inliers = np.abs(heights - distance) <= _INLIER_BAND * distance
     count = int(inliers.sum())
     if count < _MIN_GROUND_POINTS or count < _MIN_INLIER_SHARE * len(index):
@@ -96,6 +103,17 @@ class GroundScale:
         self.gain = gain
         self.down_cam = LEVEL_DOWN  # the ground's downward normal in the camera frame (set_mounting)
         self.reset()
+
+    def set_mounting(self, T_base_cam: np.ndarray) -> None:
+        """Measure the heights along the z axis of the base the camera is mounted on (REP-103: the ground's normal);
+        a ConfigError for a camera that sees no ground ahead (its optical axis near that normal)."""
+        down = down_axis_of_mounting(T_base_cam)
+        if abs(down[2]) > np.cos(np.radians(_MIN_GROUND_VIEW_DEG)):
+            raise ConfigError(f"scale_source camera_height: the camera's optical axis is within "
+                              f"{_MIN_GROUND_VIEW_DEG:g}° of the ground's normal (mounting rotation vector "
+                              f"{np.round(rotation_vector(T_base_cam[:3, :3]), 3).tolist()} rad), so it sees no "
+                              "ground ahead to take the scale from: use scale_source map, or check camera_mount_rpy")
+        self.down_cam = down
 
     def reset(self) -> None:
         self.scale = 1.0

@@ -13,11 +13,11 @@ from yolopoint_ros.camera import Camera
 from yolopoint_ros.classes import KITTI_CLASSES
 from yolopoint_ros.errors import ConfigError, InputError
 from yolopoint_ros.features.base import Features, Frontend
-from yolopoint_ros.geometry import invert_transform, nearest_rigid, rotation_vector, scaled_motion
+from yolopoint_ros.geometry import invert_transform, nearest_rigid, scaled_motion
 from yolopoint_ros.vo.box_motion import static_boxes, stereo_reprojection_errors_px
 from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.dynamic_filter import dynamic_box_mask, keypoints_in_boxes, keypoints_in_each_box
-from yolopoint_ros.vo.ground_scale import GroundScale, down_axis_of_mounting
+from yolopoint_ros.vo.ground_scale import GroundScale
 from yolopoint_ros.vo.matching import Matches, match_features
 from yolopoint_ros.vo.mono_map import MonoMap, MonoStep
 from yolopoint_ros.vo.motion import (
@@ -38,10 +38,6 @@ CARRY_OVER_RADIUS_PX = 30.0
 # around farther, smaller boxes too and cost `urban` static points (docs/experiments.md, "A carry-over for near
 # vehicles only").
 NEAR_BOX_HEIGHT_SHARE = 0.5
-
-# scale_source camera_height needs the optical axis at least this far from the ground's normal (deg) to see the
-# ground ahead.
-_MIN_GROUND_VIEW_DEG = 10.0
 
 
 @dataclass(frozen=True)
@@ -145,16 +141,10 @@ class VisualOdometry:
 
     def set_mounting(self, T_base_cam: np.ndarray) -> None:
         """The camera's mounting on a base whose z axis is the ground's normal (REP-103): with scale_source
-        'camera_height' the heights are measured along it (a level camera by default: the camera's y axis)."""
-        if self._ground is None:
-            return
-        down = down_axis_of_mounting(T_base_cam)
-        if abs(down[2]) > np.cos(np.radians(_MIN_GROUND_VIEW_DEG)):
-            raise ConfigError(f"scale_source camera_height: the camera's optical axis is within "
-                              f"{_MIN_GROUND_VIEW_DEG:g}° of the ground's normal (mounting rotation vector "
-                              f"{np.round(rotation_vector(T_base_cam[:3, :3]), 3).tolist()} rad), so it sees no "
-                              "ground ahead to take the scale from: use scale_source map, or check camera_mount_rpy")
-        self._ground.down_cam = down
+        'camera_height' the heights are measured along it (a level camera by default: the camera's y axis);
+        a ConfigError for a camera that sees no ground ahead."""
+        if self._ground is not None:
+            self._ground.set_mounting(T_base_cam)
 
     @property
     def scale_source(self) -> str:
