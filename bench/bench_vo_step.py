@@ -24,7 +24,7 @@ from yolopoint_ros.errors import ConfigError
 from yolopoint_ros.features.classical import OrbFrontend, SiftFrontend
 from yolopoint_ros.features.factory import make_frontend
 from yolopoint_ros.features.yolopoint import YoloPointFrontend
-from yolopoint_ros.model.optimize import onnx_available, openvino_available
+from yolopoint_ros.model.optimize import OnnxNetwork, onnx_available, openvino_available
 from yolopoint_ros.tools import kitti_synth
 from yolopoint_ros.tools.vo_offline import kitti_frame
 from yolopoint_ros.vo.config import VOConfig
@@ -94,15 +94,20 @@ def main(argv: list[str] | None = None) -> int:
             if onnx_available():
                 frontends["yolopoint-n onnx_int8"] = make_frontend("yolopoint",
                                                                    yolopoint_settings={"backend": "onnx_int8"})
+                # Before 17 Dec 2026 (session 16): the stereo pair as one batch on both threads, not one image each.
+                batched = make_frontend("yolopoint")
+                batched.model = OnnxNetwork(batched.model.network, image_per_thread=False)
+                frontends["yolopoint-n pair batched (before)"] = batched
             if openvino_available():
                 try:
                     frontends["yolopoint-n openvino_bf16"] = make_frontend(
                         "yolopoint", yolopoint_settings={"backend": "openvino_bf16"})
                 except ConfigError as error:
                     print(f"no openvino_bf16 row: {error}")
+        stereo_only = {*settings, "yolopoint-n pair batched (before)"}  # the same as the default in mono
         rows = [row for mode in args.modes
                 for row in step_rows({name: fe for name, fe in frontends.items()
-                                      if mode == "stereo" or name not in settings}, sequence, mode, settings)]
+                                      if mode == "stereo" or name not in stereo_only}, sequence, mode, settings)]
     print_table(f"VO step on kitti_synth ({args.frames} frames, 1241x376; ms medians over frames 1..; frames/s "
                 "from the mean total; time vs ORB; YOLOPoint: default backend, N bundled, others random weights)",
                 ("frontend", "mode", *(f"{s} ms" for s in STAGES), "total ms", "frames/s", "vs orb",

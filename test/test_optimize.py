@@ -193,6 +193,26 @@ def test_onnx_export_is_cached_by_weights_and_handles_other_sizes_batches_and_gr
     assert [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("*.onnx"))] == stamps  # reused, not exported again
 
 
+@pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
+@pytest.mark.parametrize("image_per_thread", [True, False])
+def test_a_batch_through_onnx_gives_each_image_its_own_run_to_the_bit(model, tmp_path, image_per_thread):
+    """On 2 threads a batch runs as concurrent one-image runs (3 images: chunks of 2 and 1), or as one batched run
+    on both: either way each image's outputs are those of that image run alone, and the eager network's."""
+    network = OnnxNetwork(model, threads=2, cache_dir=tmp_path, image_per_thread=image_per_thread)
+    x = torch.rand(3, 1, 64, 96)
+    with torch.inference_mode():
+        batch, keypoints = network(x), network.keypoints(x)
+        alone = [network(x[i:i + 1]) for i in range(len(x))]
+        eager = model(x.expand(-1, 3, -1, -1))
+    for i, single in enumerate(alone):
+        for key in ("semi", "desc"):
+            assert torch.equal(batch[key][i], single[key][0]) and torch.equal(keypoints[key][i], single[key][0])
+        assert torch.equal(batch["objects"][0][i], single["objects"][0][0])
+    for key in ("semi", "desc"):
+        torch.testing.assert_close(batch[key], eager[key], atol=NETWORK_ATOL, rtol=1e-4)
+    torch.testing.assert_close(batch["objects"][0], eager["objects"][0], atol=NETWORK_ATOL * 10, rtol=1e-4)
+
+
 def test_a_grey_image_in_one_channel_is_the_same_image_in_three(model):
     grey = torch.rand(2, 1, 64, 96)
     with torch.inference_mode():

@@ -13,8 +13,10 @@ import importlib.util
 import os
 import tempfile
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -93,7 +95,9 @@ class OnnxNetwork(_NetworkWrapper):
     exported. `keypoints` runs a second graph cut from the first (`semi` and `desc` only, no detector). A
     1-channel (grey) input runs graphs exported for it (model/network.py, `_stem`). Each pair of graphs is
     exported on its first use and cached under `cache_dir` by a hash of the weights, so a restart skips it.
-    `network` (the fused torch copy) is kept for its attributes and parameters only; it is not run.
+    `network` (the fused torch copy) is kept for its attributes and parameters only; it is not run. A batch of
+    several images (the stereo pair) runs one image per thread of `threads` (default: torch's count), see _OrtGraph;
+    `image_per_thread=False` runs it as one batch on all of them instead (the "before" row of bench_vo_step.py).
 
     With int8, both graphs are the int8 form of the export (model/quantize.py; backend 'onnx_int8'): not within
     test_optimize's fp32 tolerance, its effect on keypoints, descriptors, boxes and VO accuracy is measured in
@@ -101,36 +105,65 @@ class OnnxNetwork(_NetworkWrapper):
     """
 
     def __init__(self, model: YOLOPoint, threads: int | None = None, cache_dir: str | os.PathLike | None = None,
-                 int8: bool = False):
+                 int8: bool = False, image_per_thread: bool = True):
         super().__init__()
         if not onnx_available():
             backend = "onnx_int8" if int8 else "onnx"
             raise ConfigError(f"backend {backend!r} needs onnxruntime and onnx: pip install onnxruntime onnx (the "
                               "package's `onnx` extra), or use backend 'fused'")
-        import onnxruntime
-
         self.network = fuse_batchnorm(model).cpu().float()
-        options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads = threads or torch.get_num_threads()
-        options.inter_op_num_threads = 1
-        options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
-        # Idle ORT threads busy-wait by default: on a small CPU shared with DDS and OpenCV that steals the cores
-        # the rest of the VO step needs.
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-
-        def session(path: Path):
-            return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
-
-        self._graphs = _GraphCache(self.network, cache_dir, session, int8)
+        threads = threads or torch.get_num_threads()
+        pool = (ThreadPoolExecutor(threads - 1, thread_name_prefix="yolopoint-onnx")
+                if threads > 1 and image_per_thread else None)
+        self._graphs = _GraphCache(self.network, cache_dir, lambda path: _OrtGraph(path, threads, pool), int8)
 
     def forward(self, x: torch.Tensor) -> dict:
-        semi, desc, decoded = self._graphs.whole(x).run(None, {"image": _numpy_input(x)})
+        semi, desc, decoded = self._graphs.whole(x).run(_numpy_input(x))
         return {"semi": torch.from_numpy(semi), "desc": torch.from_numpy(desc),
                 "objects": (torch.from_numpy(decoded), [])}
 
     def keypoints(self, x: torch.Tensor) -> dict:
-        semi, desc = self._graphs.keypoint_part(x).run(None, {"image": _numpy_input(x)})
+        semi, desc = self._graphs.keypoint_part(x).run(_numpy_input(x))
         return {"semi": torch.from_numpy(semi), "desc": torch.from_numpy(desc)}
+
+
+class _OrtGraph:
+    """One exported graph in ONNX Runtime on `threads` cores: a single image runs on that many threads (intra-op);
+    a batch (the stereo pair) runs as concurrent one-image runs on a one-thread session, one image per core, the
+    first on the calling thread and the others on `pool` (threads - 1 workers; without a pool, one batched run).
+
+    A multi-threaded run meets at a barrier after each of the graph's ~200 operators and wakes its blocked threads
+    every time; one-thread runs side by side never wait for each other: the pair took 0.72-0.84x the time of the
+    batched two-thread run on the 2-core machine (bench/README.md, "The stereo pair as two one-thread runs"). Each
+    image's outputs are the batched run's to the bit (ONNX Runtime's CPU kernels compute every image alike).
+    """
+
+    def __init__(self, path: Path, threads: int, pool: ThreadPoolExecutor | None):
+        import onnxruntime
+
+        def session(session_threads: int):
+            options = onnxruntime.SessionOptions()
+            options.intra_op_num_threads = session_threads
+            options.inter_op_num_threads = 1
+            options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
+            # Idle ORT threads busy-wait by default: on a small CPU shared with DDS and OpenCV that steals the cores
+            # the rest of the VO step needs.
+            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+            return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
+
+        self.threads, self.pool = threads, pool
+        self.one_image = session(threads)
+        # One session serves the concurrent runs (ONNX Runtime's Run is thread-safe; each run has its own buffers).
+        self.per_image = session(1) if pool is not None else None
+
+    def run(self, images: np.ndarray) -> list[np.ndarray]:
+        """B×C×H×W float32 -> the graph's outputs, each with the batch in its first axis."""
+        if self.per_image is None or len(images) == 1:
+            return self.one_image.run(None, {"image": images})
+        chunks = np.array_split(images, min(len(images), self.threads))
+        others = [self.pool.submit(self.per_image.run, None, {"image": chunk}) for chunk in chunks[1:]]
+        runs = [self.per_image.run(None, {"image": chunks[0]}), *(other.result() for other in others)]
+        return [np.concatenate(parts) for parts in zip(*runs, strict=True)]
 
 
 class OpenvinoNetwork(_NetworkWrapper):
