@@ -151,15 +151,18 @@ class _OrtGraph:
             options.add_session_config_entry("session.intra_op.allow_spinning", "0")
             return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
 
-        self.threads, self.pool = threads, pool
+        self.threads, self.pool, self.session = threads, pool, session
         self.one_image = session(threads)
-        # One session serves the concurrent runs (ONNX Runtime's Run is thread-safe; each run has its own buffers).
-        self.per_image = session(1) if pool is not None else None
+        # Made on the first batch (mono never needs it). One session serves the concurrent runs: ONNX Runtime's Run
+        # is thread-safe, each run with its own buffers.
+        self.per_image = None
 
     def run(self, images: np.ndarray) -> list[np.ndarray]:
         """B×C×H×W float32 -> the graph's outputs, each with the batch in its first axis."""
-        if self.per_image is None or len(images) == 1:
+        if self.pool is None or len(images) == 1:
             return self.one_image.run(None, {"image": images})
+        if self.per_image is None:
+            self.per_image = self.session(1)
         chunks = np.array_split(images, min(len(images), self.threads))
         others = [self.pool.submit(self.per_image.run, None, {"image": chunk}) for chunk in chunks[1:]]
         runs = [self.per_image.run(None, {"image": chunks[0]}), *(other.result() for other in others)]
