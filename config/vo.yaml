@@ -75,7 +75,8 @@ yolopoint_vo:
     # stereo: triangulated points farther than this are not used
     max_depth_m: 80.0
     # stereo: detect objects in the right image too; false: its keypoints only, masked through the left image's
-    # dynamic keypoints carried over from the previous frame (faster)
+    # dynamic keypoints carried over from the previous frame (less network work, but no faster since the pair runs as
+    # two one-thread runs, and less accurate)
     stereo_right_boxes: true
     # stereo, model boxes: a left keypoint matching one that was dynamic in the previous frame on a near vehicle (a
     # box half the image tall) stays dynamic (a truck beside the camera its box cuts or misses, while tracked; always

@@ -122,7 +122,8 @@ VO_PARAMS: tuple[ParamSpec, ...] = (
     _vo("max_disparity_px", "stereo: largest accepted disparity", 0.0, 4096.0),
     _vo("max_depth_m", "stereo: triangulated points farther than this are not used", 0.0, 1.0e4),
     _vo("stereo_right_boxes", "stereo: detect objects in the right image too; false: its keypoints only, "
-        "masked through the left image's dynamic keypoints carried over from the previous frame (faster)"),
+        "masked through the left image's dynamic keypoints carried over from the previous frame (less network work, "
+        "but no faster since the pair runs as two one-thread runs, and less accurate)"),
     _vo("dynamic_carry_over", "stereo, model boxes: a left keypoint matching one that was dynamic in the previous "
         "frame on a near vehicle (a box half the image tall) stays dynamic (a truck beside the camera its box cuts "
         "or misses, while tracked; always on with stereo_right_boxes false)"),

@@ -53,7 +53,8 @@ class VOConfig:
     stereo_patch_radius_px: int = 5
     stereo_search_radius_px: int = 2
     # Stereo: detect objects in the right image too, whose own boxes then mask its keypoints. False runs it through
-    # the keypoint part of the network only (~a fifth less network time per pair) and filters by carrying over: a
+    # the keypoint part of the network only (~a fifth less network work per pair, but since the pair runs as two
+    # one-thread runs side by side, 17 Dec session 16, no less time: bench/README.md) and filters by carrying over: a
     # left keypoint matching one that was dynamic in the previous frame stays dynamic, and the stereo matching sees
     # the dynamic left keypoints too, so the right image's object keypoints pair with them and are dropped. Not the
     # default: with the near-vehicle carry-over (17 Dec) README seed 0 `urban` 0.1624 -> 0.1520 % but `highway`
