@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
                                                                    yolopoint_settings={"backend": "onnx_int8"})
                 # Before 17 Dec 2026 (session 16): the stereo pair as one batch on both threads, not one image each.
                 batched = make_frontend("yolopoint")
-                batched.model = OnnxNetwork(batched.model.network, image_per_thread=False)
+                batched.model = OnnxNetwork(batched.model.network, split_batches=False)
                 frontends["yolopoint-n pair batched (before)"] = batched
             if openvino_available():
                 try:

@@ -194,11 +194,12 @@ def test_onnx_export_is_cached_by_weights_and_handles_other_sizes_batches_and_gr
 
 
 @pytest.mark.skipif(not onnx_available(), reason="onnxruntime/onnx not installed")
-@pytest.mark.parametrize("image_per_thread", [True, False])
-def test_a_batch_through_onnx_gives_each_image_its_own_run_to_the_bit(model, tmp_path, image_per_thread):
-    """On 2 threads a batch runs as concurrent one-image runs (3 images: chunks of 2 and 1), or as one batched run
-    on both: either way each image's outputs are those of that image run alone, and the eager network's."""
-    network = OnnxNetwork(model, threads=2, cache_dir=tmp_path, image_per_thread=image_per_thread)
+@pytest.mark.parametrize(("threads", "split_batches"), [(2, True), (4, True), (2, False)])
+def test_a_batch_through_onnx_gives_each_image_its_own_run_to_the_bit(model, tmp_path, threads, split_batches):
+    """A batch of 3 runs side by side in parts (2 threads: 2 and 1 images on one thread each; 4: 1 image each on
+    one thread), or as one batched run: either way each image's outputs are those of that image run alone, and
+    the eager network's."""
+    network = OnnxNetwork(model, threads=threads, cache_dir=tmp_path, split_batches=split_batches)
     x = torch.rand(3, 1, 64, 96)
     with torch.inference_mode():
         batch, keypoints = network(x), network.keypoints(x)

@@ -96,8 +96,8 @@ class OnnxNetwork(_NetworkWrapper):
     1-channel (grey) input runs graphs exported for it (model/network.py, `_stem`). Each pair of graphs is
     exported on its first use and cached under `cache_dir` by a hash of the weights, so a restart skips it.
     `network` (the fused torch copy) is kept for its attributes and parameters only; it is not run. A batch of
-    several images (the stereo pair) runs one image per thread of `threads` (default: torch's count), see _OrtGraph;
-    `image_per_thread=False` runs it as one batch on all of them instead (the "before" row of bench_vo_step.py).
+    several images (the stereo pair) runs as parts side by side on `threads` (default: torch's count), see _OrtGraph;
+    `split_batches=False` runs it as one batch on all of them instead (the "before" row of bench_vo_step.py).
 
     With int8, both graphs are the int8 form of the export (model/quantize.py; backend 'onnx_int8'): not within
     test_optimize's fp32 tolerance, its effect on keypoints, descriptors, boxes and VO accuracy is measured in
@@ -105,7 +105,7 @@ class OnnxNetwork(_NetworkWrapper):
     """
 
     def __init__(self, model: YOLOPoint, threads: int | None = None, cache_dir: str | os.PathLike | None = None,
-                 int8: bool = False, image_per_thread: bool = True):
+                 int8: bool = False, split_batches: bool = True):
         super().__init__()
         if not onnx_available():
             backend = "onnx_int8" if int8 else "onnx"
@@ -114,7 +114,7 @@ class OnnxNetwork(_NetworkWrapper):
         self.network = fuse_batchnorm(model).cpu().float()
         threads = threads or torch.get_num_threads()
         pool = (ThreadPoolExecutor(threads - 1, thread_name_prefix="yolopoint-onnx")
-                if threads > 1 and image_per_thread else None)
+                if threads > 1 and split_batches else None)
         self._graphs = _GraphCache(self.network, cache_dir, lambda path: _OrtGraph(path, threads, pool), int8)
 
     def forward(self, x: torch.Tensor) -> dict:
@@ -128,14 +128,15 @@ class OnnxNetwork(_NetworkWrapper):
 
 
 class _OrtGraph:
-    """One exported graph in ONNX Runtime on `threads` cores: a single image runs on that many threads (intra-op);
-    a batch (the stereo pair) runs as concurrent one-image runs on a one-thread session, one image per core, the
-    first on the calling thread and the others on `pool` (threads - 1 workers; without a pool, one batched run).
+    """One exported graph in ONNX Runtime on `threads` cores. A single image runs on all of them (intra-op); a batch
+    of several (the stereo pair) is split into min(batch, threads) parts that run side by side, each on a session of
+    threads // parts threads: the first on the calling thread, the others on `pool` (threads - 1 workers; without a
+    pool, the batch runs as one).
 
     A multi-threaded run meets at a barrier after each of the graph's ~200 operators and wakes its blocked threads
-    every time; one-thread runs side by side never wait for each other: the pair took 0.72-0.84x the time of the
-    batched two-thread run on the 2-core machine (bench/README.md, "The stereo pair as two one-thread runs"). Each
-    image's outputs are the batched run's to the bit (ONNX Runtime's CPU kernels compute every image alike).
+    every time; one-thread runs side by side never wait for each other: the stereo VO step took 0.73-0.85x the time
+    with the pair batched on 2 threads (bench/README.md, "The stereo pair as two one-thread runs"). Each image's
+    outputs are the batched run's to the bit (ONNX Runtime's CPU kernels compute every image alike).
     """
 
     def __init__(self, path: Path, threads: int, pool: ThreadPoolExecutor | None):
@@ -153,20 +154,20 @@ class _OrtGraph:
 
         self.threads, self.pool, self.session = threads, pool, session
         self.one_image = session(threads)
-        # Made on the first batch (mono never needs it). One session serves the concurrent runs: ONNX Runtime's Run
-        # is thread-safe, each run with its own buffers.
-        self.per_image = None
+        self.side_by_side: dict[int, list] = {}  # parts -> one session per part, made on first use (never in mono)
 
     def run(self, images: np.ndarray) -> list[np.ndarray]:
         """B×C×H×W float32 -> the graph's outputs, each with the batch in its first axis."""
-        if self.pool is None or len(images) == 1:
+        parts = min(len(images), self.threads)
+        if self.pool is None or parts == 1:
             return self.one_image.run(None, {"image": images})
-        if self.per_image is None:
-            self.per_image = self.session(1)
-        chunks = np.array_split(images, min(len(images), self.threads))
-        others = [self.pool.submit(self.per_image.run, None, {"image": chunk}) for chunk in chunks[1:]]
-        runs = [self.per_image.run(None, {"image": chunks[0]}), *(other.result() for other in others)]
-        return [np.concatenate(parts) for parts in zip(*runs, strict=True)]
+        if parts not in self.side_by_side:
+            self.side_by_side[parts] = [self.session(self.threads // parts) for _ in range(parts)]
+        sessions, chunks = self.side_by_side[parts], np.array_split(images, parts)
+        others = [self.pool.submit(session.run, None, {"image": chunk})
+                  for session, chunk in zip(sessions[1:], chunks[1:], strict=True)]
+        runs = [sessions[0].run(None, {"image": chunks[0]}), *(other.result() for other in others)]
+        return [np.concatenate(outputs) for outputs in zip(*runs, strict=True)]
 
 
 class OpenvinoNetwork(_NetworkWrapper):
