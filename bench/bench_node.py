@@ -100,13 +100,15 @@ class Probe:
         self.node.destroy_node()
 
 
-def offline_fps(seq_dir: str, frontend: list[str], mode: str, out: Path, backend: str | None) -> float:
-    """vo_offline's frames per second over frames 1.. (mean of its per-frame stage timings), in a subprocess."""
+def offline_fps(seq_dir: str, frontend: list[str], mode: str, out: Path, backend: str | None, source: Path) -> float:
+    """vo_offline's frames per second over frames 1.. (mean of its per-frame stage timings), in a subprocess running
+    the checkout at `source`, as its node does."""
     timings = out / f"offline_{mode}.csv"
     settings = ["--yolopoint", f"backend={backend}"] if backend else []
     done = subprocess.run([sys.executable, "-m", "yolopoint_ros.tools.vo_offline", seq_dir, "--output",
                            str(out / "offline.txt"), "--mode", mode, "--timings", str(timings), "--no-progress",
-                           *frontend, *settings], capture_output=True, text=True, env=os.environ.copy())
+                           *frontend, *settings], capture_output=True, text=True, cwd=source,
+                          env=dict(os.environ, PYTHONPATH=str(source)))
     if done.returncode != 0:
         raise RuntimeError(f"vo_offline failed ({done.returncode}): {done.stderr[-2000:]}")
     with open(timings) as file:
@@ -197,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
                 frontend = ["--frontend", name, "--device", "cpu"]  # yolopoint: the bundled weights
                 for mode, (suffix, source) in itertools.product(args.modes, sources):
                     backend = args.backend if name == "yolopoint" else None
-                    offline = offline_fps(str(sequence.path), frontend, mode, out, backend)
+                    offline = offline_fps(str(sequence.path), frontend, mode, out, backend, source)
                     run = f"node_{name}_{mode}{suffix.strip(' ()')}"
                     node = start_node(frontend, mode, out / f"{run}.log", source, backend,
                                       out / f"{run}.txt" if args.write_trajectory else None)

@@ -134,8 +134,8 @@ class _OrtGraph:
     pool, the batch runs as one).
 
     A multi-threaded run meets at a barrier after each of the graph's ~200 operators and wakes its blocked threads
-    every time; one-thread runs side by side never wait for each other: the stereo VO step took 0.73-0.85x the time
-    with the pair batched on 2 threads (bench/README.md, "The stereo pair as two one-thread runs"). Each image's
+    every time; one-thread runs side by side never wait for each other: the stereo VO step took 0.73-0.97x the time
+    of the pair batched on 2 threads (bench/README.md, "The stereo pair as two one-thread runs"). Each image's
     outputs are the batched run's to the bit (ONNX Runtime's CPU kernels compute every image alike).
     """
 
