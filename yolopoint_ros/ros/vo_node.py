@@ -115,6 +115,16 @@ class VoNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
+        try:
+            self._set_up()
+        except BaseException:
+            # A bad parameter or frontend: the half-built node goes while its ROS context is alive, not when the
+            # interpreter exits after rclpy's shutdown (one CI run hung there for over 60 s after the error message).
+            self.destroy_node()
+            raise
+
+    def _set_up(self) -> None:
+        """Parameters, TF, the frontend and VO, publishers, subscriptions and the worker thread."""
         self._specs = {spec.name: spec for spec in ALL_PARAMS}
         # Registered before declaring, so bad --ros-args/params-file values are refused at start-up too.
         self.add_on_set_parameters_callback(self._check_parameters)
