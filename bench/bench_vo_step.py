@@ -31,6 +31,7 @@ from yolopoint_ros.vo.config import VOConfig
 from yolopoint_ros.vo.odometry import VisualOdometry
 
 STAGES = ("frontend", "filter", "matching", "pose")
+PAIR_BATCHED = "yolopoint-n pair batched (before)"  # the row of the stereo pair as one batch on all threads
 
 
 def make_sequence(root: str, frames: int, seed: int = 1) -> KittiSequence:
@@ -97,14 +98,14 @@ def main(argv: list[str] | None = None) -> int:
                 # Before 17 Dec 2026 (session 16): the stereo pair as one batch on both threads, not one image each.
                 batched = make_frontend("yolopoint")
                 batched.model = OnnxNetwork(batched.model.network, split_batches=False)
-                frontends["yolopoint-n pair batched (before)"] = batched
+                frontends[PAIR_BATCHED] = batched
             if openvino_available():
                 try:
                     frontends["yolopoint-n openvino_bf16"] = make_frontend(
                         "yolopoint", yolopoint_settings={"backend": "openvino_bf16"})
                 except ConfigError as error:
                     print(f"no openvino_bf16 row: {error}")
-        stereo_only = {*settings, "yolopoint-n pair batched (before)"}  # the same as the default in mono
+        stereo_only = {*settings, PAIR_BATCHED}  # the same as the default in mono
         rows = [row for mode in args.modes
                 for row in step_rows({name: fe for name, fe in frontends.items()
                                       if mode == "stereo" or name not in stereo_only}, sequence, mode, settings)]

@@ -140,20 +140,8 @@ class _OrtGraph:
     """
 
     def __init__(self, path: Path, threads: int, pool: ThreadPoolExecutor | None):
-        import onnxruntime
-
-        def session(session_threads: int):
-            options = onnxruntime.SessionOptions()
-            options.intra_op_num_threads = session_threads
-            options.inter_op_num_threads = 1
-            options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
-            # Idle ORT threads busy-wait by default: on a small CPU shared with DDS and OpenCV that steals the cores
-            # the rest of the VO step needs.
-            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-            return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
-
-        self.threads, self.pool, self.session = threads, pool, session
-        self.one_image = session(threads)
+        self.path, self.threads, self.pool = path, threads, pool
+        self.one_image = _ort_session(path, threads)
         self.side_by_side: dict[int, list] = {}  # parts -> one session per part, made on first use (never in mono)
 
     def run(self, images: np.ndarray) -> list[np.ndarray]:
@@ -162,12 +150,26 @@ class _OrtGraph:
         if self.pool is None or parts == 1:
             return self.one_image.run(None, {"image": images})
         if parts not in self.side_by_side:
-            self.side_by_side[parts] = [self.session(self.threads // parts) for _ in range(parts)]
+            self.side_by_side[parts] = [_ort_session(self.path, self.threads // parts) for _ in range(parts)]
         sessions, chunks = self.side_by_side[parts], np.array_split(images, parts)
         others = [self.pool.submit(session.run, None, {"image": chunk})
                   for session, chunk in zip(sessions[1:], chunks[1:], strict=True)]
         runs = [sessions[0].run(None, {"image": chunks[0]}), *(other.result() for other in others)]
         return [np.concatenate(outputs) for outputs in zip(*runs, strict=True)]
+
+
+def _ort_session(path: Path, threads: int):
+    """An ONNX Runtime CPU session of the graph at `path` on `threads` intra-op threads, all optimisations on."""
+    import onnxruntime
+
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # Idle ORT threads busy-wait by default: on a small CPU shared with DDS and OpenCV that steals the cores the
+    # rest of the VO step needs.
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return onnxruntime.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
 
 
 class OpenvinoNetwork(_NetworkWrapper):
